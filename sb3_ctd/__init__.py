@@ -1,0 +1,35 @@
+"""sb3-ctd: cheap talk discovery and utilization (Lo et al., ICLR 2023) for Stable-Baselines3.
+
+Importing the package registers ``sb3_ctd/SPBMaze-v0``, ``sb3_ctd/MPBMaze-v0`` and ``sb3_ctd/PBMaze-v0``.
+"""
+
+import gymnasium as gym
+
+from sb3_ctd.envs import Booth, Maze, PBMazeConfig, PBMazeEnv
+from sb3_ctd.mi import mi_heatmap, mutual_information
+
+__version__ = "0.1.0"
+
+
+def _register() -> None:
+    specs = {
+        "sb3_ctd/SPBMaze-v0": "sb3_ctd.envs.pbmaze:make_spbmaze",
+        "sb3_ctd/MPBMaze-v0": "sb3_ctd.envs.pbmaze:make_mpbmaze",
+        "sb3_ctd/PBMaze-v0": "sb3_ctd.envs.pbmaze:PBMazeEnv",
+    }
+    for env_id, entry_point in specs.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point)
+
+
+_register()
+
+__all__ = [
+    "Booth",
+    "Maze",
+    "PBMazeConfig",
+    "PBMazeEnv",
+    "__version__",
+    "mi_heatmap",
+    "mutual_information",
+]

@@ -1,0 +1,192 @@
+"""PBMazeEnv: the phone-booth maze as one centrally controlled Gymnasium environment.
+
+The env steps the compiled tables of :class:`~sb3_ctd.envs.core.Maze` with Python scalars (a few
+microseconds a step); the tables are the same ones the batched core, the MI and the belief use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import GOAL_NAMES, N_ACTIONS, Maze, MazeState
+from sb3_ctd.mi import mi_reward_table
+
+
+class PBMazeEnv(gym.Env):
+    """The phone-booth maze of Lo et al. (2023), both agents controlled centrally.
+
+    Observations are ``Dict(sender=Box, receiver=Box)`` (flat float32 vectors, see
+    :meth:`Maze.sender_observation`), actions ``MultiDiscrete([7, 7])`` ordered
+    ``(sender, receiver)``; the reward is the shared team reward. ``info`` carries the keys of
+    DESIGN.md: ``sender_pos``, ``receiver_pos``, ``goal``, ``channel_live``, ``booth`` (after the
+    step) and, on ``step``, ``mi``, ``mi_table``, ``message_delivered`` (of the state acted in).
+
+    :param config: the maze; SPBMaze when None.
+    :param render_mode: ``"ansi"`` (text grid) or ``"rgb_array"`` (an image).
+    """
+
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+
+    def __init__(self, config: PBMazeConfig | None = None, render_mode: str | None = None) -> None:
+        if config is None:
+            config = PBMazeConfig.spbmaze()
+        if not isinstance(config, PBMazeConfig):
+            raise TypeError(f"config must be a PBMazeConfig, got {type(config).__name__}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        self.config = config
+        self.render_mode = render_mode
+        self._base_maze = Maze.from_config(config)
+        m = self._base_maze
+        self.observation_space = spaces.Dict(
+            sender=spaces.Box(-1.0, 1.0, (m.sender_obs_dim,), np.float32),
+            receiver=spaces.Box(-1.0, 1.0, (m.receiver_obs_dim,), np.float32),
+        )
+        self.action_space = spaces.MultiDiscrete([N_ACTIONS, N_ACTIONS])
+        self.state_space = spaces.Box(-1.0, 1.0, (m.state_dim,), np.float32)
+        self._compile(m)
+        self._s = self._r = self._goal = self._token = self._t = 0
+        self._done = True
+
+    # ------------------------------------------------------------------ tables
+    def _compile(self, maze: Maze) -> None:
+        """Cache the maze's tables as Python lists for the scalar step (numpy indexing is slower)."""
+        self.maze = maze
+        n_s, n_r = maze.n_sender_cells, maze.n_receiver_cells
+        self._sender_next = maze.sender_next.tolist()
+        self._receiver_next = maze.receiver_next.tolist()
+        self._p_deliver = maze.p_deliver.tolist()
+        self._step_reward = maze.step_reward.tolist()
+        self._exit_reward = maze.exit_reward.tolist()
+        self._is_exit = maze.is_exit.tolist()
+        self._live = maze.live.tolist()
+        self._sender_obs = maze.sender_observation(np.arange(n_s)[:, None], np.arange(2)[None, :])
+        self._receiver_obs = maze.receiver_observation(np.arange(n_r)[:, None], np.array([-1, 0, 1])[None, :])
+        self._mi = mi_reward_table(maze).tolist()
+        tables = maze.token_probabilities(
+            *np.broadcast_arrays(np.arange(n_s)[:, None], np.arange(n_r)[None, :])
+        )
+        tables.setflags(write=False)
+        self._mi_table = [[tables[s, r] for r in range(n_r)] for s in range(n_s)]
+        self._sender_xy = [maze.sender_xy(c) for c in range(n_s)]
+        self._receiver_xy = [maze.receiver_xy(c) for c in range(n_r)]
+        names = self.config.booth_names
+        self._booth_name = [names[b] if b >= 0 else None for b in maze.booth_id.tolist()]
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if self.config.reinit_decoys:
+            self._compile(self._base_maze.with_decoys(self._base_maze.draw_decoys(self.np_random)))
+        self._s, self._r = self.maze.sender_start, self.maze.receiver_start
+        self._goal = int(self.np_random.integers(2))
+        self._token = self._t = 0
+        self._done = False
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        a_s, a_r = self._check_action(action)
+        s, r, goal = self._s, self._r, self._goal
+        p = self._p_deliver[s][r][a_s]
+        delivered = p > 0.0 and (p >= 1.0 or self.np_random.random() < p)
+        self._token = (-1 if a_s == 5 else 1) if delivered else 0
+        self._s = self._sender_next[s][a_s]
+        self._r = next_r = self._receiver_next[r][a_r]
+        self._t += 1
+        terminated = self._is_exit[next_r]
+        truncated = self._t >= self.config.episode_limit and not terminated
+        self._done = terminated or truncated
+        reward = self._step_reward[s][r][a_s] + self._exit_reward[next_r][goal]
+        info = self._info()
+        info["mi"] = self._mi[s][r]
+        info["mi_table"] = self._mi_table[s][r]
+        info["message_delivered"] = delivered
+        return self._obs(), reward, terminated, truncated, info
+
+    def _check_action(self, action) -> tuple[int, int]:
+        if isinstance(action, np.ndarray):
+            if action.shape != (2,) or action.dtype.kind not in "iuf":
+                raise ValueError(
+                    f"action must have shape (2,) (sender, receiver), got {action.shape} {action.dtype}"
+                )
+            action = action.tolist()
+        try:
+            a_s, a_r = action
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"action must be a pair (sender, receiver) of ints in [0, 7), got {action!r}"
+            ) from None
+        if a_s.__class__ is not int or a_r.__class__ is not int:
+            try:
+                ok = int(a_s) == a_s and int(a_r) == a_r
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError(
+                    f"action must be a pair (sender, receiver) of ints in [0, 7), got {action!r}"
+                )
+            a_s, a_r = int(a_s), int(a_r)
+        if not (0 <= a_s < N_ACTIONS and 0 <= a_r < N_ACTIONS):
+            raise ValueError(f"action {action!r} is outside MultiDiscrete([7, 7])")
+        return a_s, a_r
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {
+            "sender": self._sender_obs[self._s, self._goal].copy(),
+            "receiver": self._receiver_obs[self._r, self._token + 1].copy(),
+        }
+
+    def _info(self) -> dict[str, Any]:
+        s, r = self._s, self._r
+        return {
+            "sender_pos": self._sender_xy[s],
+            "receiver_pos": self._receiver_xy[r],
+            "goal": GOAL_NAMES[self._goal],
+            "channel_live": self._live[s][r],
+            "booth": self._booth_name[s],
+        }
+
+    # ------------------------------------------------------------------ state access
+    @property
+    def maze_state(self) -> MazeState:
+        """The current state in the core's representation (0-d arrays), for learners and tools."""
+        return MazeState(
+            np.asarray(self._s),
+            np.asarray(self._r),
+            np.asarray(self._goal),
+            np.asarray(self._token, np.int8),
+            np.asarray(self._t),
+        )
+
+    def state(self) -> np.ndarray:
+        """Global state vector for centralised learners (QMIX, MAA2C), see :meth:`Maze.global_state`."""
+        return self.maze.global_state(self.maze_state)
+
+    def render(self):
+        from sb3_ctd.envs.render import render_ansi, render_rgb_array
+
+        if self.render_mode == "ansi":
+            return render_ansi(self.maze, self.maze_state)
+        if self.render_mode == "rgb_array":
+            return render_rgb_array(self.maze, self.maze_state)
+        gym.logger.warn("render() called without a render_mode; pass render_mode='ansi' or 'rgb_array'")
+        return None
+
+
+def make_spbmaze(render_mode: str | None = None, **overrides: Any) -> PBMazeEnv:
+    """``sb3_ctd/SPBMaze-v0``; keyword arguments override config fields (e.g. ``use_intermediate_reward``)."""
+    return PBMazeEnv(PBMazeConfig.spbmaze(**overrides), render_mode=render_mode)
+
+
+def make_mpbmaze(noise: float = 0.5, render_mode: str | None = None, **overrides: Any) -> PBMazeEnv:
+    """``sb3_ctd/MPBMaze-v0`` with the noisy booth's ``noise`` (0.1, 0.3 or 0.5 in the paper)."""
+    return PBMazeEnv(PBMazeConfig.mpbmaze(noise=noise, **overrides), render_mode=render_mode)

@@ -1,0 +1,82 @@
+"""Pictures of a PBMaze state: a text grid (``ansi``) and an image (``rgb_array``).
+
+Both rooms are drawn side by side, the sender's on the left, separated by the wall between them
+(the sender's right end and the receiver's left end face it), as in the paper's figure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sb3_ctd.envs.config import ROWS
+from sb3_ctd.envs.core import GOAL_NAMES, Maze, MazeState
+
+# cell kinds
+_WALL, _FLOOR, _BOOTH, _DECOY, _RBOOTH, _EXIT_UP, _EXIT_DOWN = range(7)
+_GLYPHS = {_WALL: "#", _FLOOR: ".", _BOOTH: "B", _DECOY: "d", _RBOOTH: "b", _EXIT_UP: "^", _EXIT_DOWN: "v"}
+_COLOURS = {
+    _WALL: (60, 60, 60),
+    _FLOOR: (235, 235, 235),
+    _BOOTH: (220, 60, 60),
+    _DECOY: (160, 160, 200),
+    _RBOOTH: (220, 60, 60),
+    _EXIT_UP: (90, 190, 90),
+    _EXIT_DOWN: (90, 190, 90),
+}
+_SENDER_COLOUR = (40, 80, 220)
+_RECEIVER_COLOUR = (220, 40, 40)
+_COSTLY_COLOUR = (230, 190, 30)
+
+
+def _kinds(maze: Maze) -> np.ndarray:
+    """Cell kinds of the picture: sender room, one wall column, receiver room."""
+    cfg = maze.config
+    ls, lr = cfg.sender_length, cfg.receiver_length
+    grid = np.full((ROWS, ls + 1 + lr + 1), _WALL)
+    grid[:, :ls][maze.sender_floor] = _FLOOR
+    grid[:, :ls][maze.sender_booth_mask] = _DECOY
+    for b in cfg.booths:
+        grid[b.position[1], b.position[0]] = _BOOTH
+    right = grid[:, ls + 1 :]
+    right[maze.receiver_floor] = _FLOOR
+    right[cfg.receiver_booth[1], cfg.receiver_booth[0]] = _RBOOTH
+    right[0, lr], right[2, lr] = _EXIT_UP, _EXIT_DOWN
+    return grid
+
+
+def _positions(maze: Maze, state: MazeState) -> tuple[tuple[int, int], tuple[int, int]]:
+    sx, sy = maze.sender_xy(int(state.sender))
+    rx, ry = maze.receiver_xy(int(state.receiver))
+    return (sx, sy), (maze.config.sender_length + 1 + rx, ry)
+
+
+def render_ansi(maze: Maze, state: MazeState) -> str:
+    """Text grid: ``S``/``R`` agents, ``B`` functional booth, ``d`` decoy, ``b`` receiver's booth,
+    ``^``/``v`` exits, ``#`` wall; a status line with goal, token and step."""
+    grid = [[_GLYPHS[k] for k in row] for row in _kinds(maze)]
+    (sx, sy), (rx, ry) = _positions(maze, state)
+    grid[sy][sx] = "S"
+    grid[ry][rx] = "R"
+    lines = ["".join(row) for row in grid]
+    lines.append(f"goal={GOAL_NAMES[int(state.goal)]} token={int(state.token):+d} t={int(state.t)}")
+    return "\n".join(lines) + "\n"
+
+
+def render_rgb_array(maze: Maze, state: MazeState, cell_px: int = 24) -> np.ndarray:
+    """An ``(H, W, 3)`` uint8 image; costly booths are outlined in yellow, the agents are discs."""
+    kinds = _kinds(maze)
+    rows, cols = kinds.shape
+    palette = np.array([_COLOURS[k] for k in range(len(_COLOURS))], dtype=np.uint8)
+    img = np.repeat(np.repeat(palette[kinds], cell_px, axis=0), cell_px, axis=1)
+    img[::cell_px, :] = 120  # grid lines
+    img[:, ::cell_px] = 120
+    for b in maze.config.booths:
+        if b.cost > 0:
+            x, y = b.position
+            block = img[y * cell_px : (y + 1) * cell_px, x * cell_px : (x + 1) * cell_px]
+            block[:3], block[-3:], block[:, :3], block[:, -3:] = (_COSTLY_COLOUR,) * 4
+    yy, xx = np.mgrid[:cell_px, :cell_px]
+    disc = (yy - cell_px / 2 + 0.5) ** 2 + (xx - cell_px / 2 + 0.5) ** 2 <= (cell_px * 0.35) ** 2
+    for (x, y), colour in zip(_positions(maze, state), (_SENDER_COLOUR, _RECEIVER_COLOUR)):
+        img[y * cell_px : (y + 1) * cell_px, x * cell_px : (x + 1) * cell_px][disc] = colour
+    return img

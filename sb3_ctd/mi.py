@@ -1,0 +1,65 @@
+"""Exact mutual information I(A^1; O^2) between the sender's action and the receiver's next observation.
+
+The receiver's next observation depends on the sender's action only through the token, so
+``p(o | a)`` is the simulator's ``p(token | sender action)`` table (:meth:`Maze.token_probabilities`,
+shape ``(..., 7, 3)``). One formula serves both uses of the paper:
+
+- the **MI reward**: uniform ``p(a) = 1/7`` (the same for every action taken in a state);
+- the **MI loss**: ``p(a)`` the sender's current policy, differentiable through torch.
+
+All values are in bits (log base 2), matching the paper's heat map (1.1 on a noiseless booth).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import N_ACTIONS, Maze
+
+_TINY = 1e-12
+
+
+def mutual_information_torch(token_probs: torch.Tensor, policy: torch.Tensor) -> torch.Tensor:
+    """I(A; O) in bits for ``p(o|a)`` of shape ``(..., 7, 3)`` and ``p(a)`` of shape ``(..., 7)``.
+
+    Written as ``H(O) - H(O|A)`` with a clamped log so that the gradient with respect to ``policy``
+    is finite everywhere (tokens that cannot occur contribute exactly zero, value and gradient).
+    """
+    token_probs = token_probs.to(policy.dtype)
+    marginal = torch.einsum("...a,...ao->...o", policy, token_probs)
+    h_o = -(marginal * torch.log2(marginal.clamp_min(_TINY))).sum(-1)
+    h_o_given_a = -(token_probs * torch.log2(token_probs.clamp_min(_TINY))).sum(-1)
+    return h_o - (policy * h_o_given_a).sum(-1)
+
+
+def mutual_information(token_probs: np.ndarray, policy: np.ndarray | None = None) -> np.ndarray:
+    """I(A; O) in bits (numpy); ``policy`` defaults to uniform over the 7 actions (the MI reward)."""
+    token_probs = torch.as_tensor(np.asarray(token_probs, dtype=np.float64))
+    if policy is None:
+        policy_t = torch.full(token_probs.shape[:-1], 1.0 / N_ACTIONS, dtype=torch.float64)
+    else:
+        policy_t = torch.as_tensor(np.asarray(policy, dtype=np.float64))
+    mi = mutual_information_torch(token_probs, policy_t).numpy()
+    return np.where(mi < 1e-12, 0.0, mi)  # rounding leaves ~1e-16 where no action can inform
+
+
+def state_mi(maze: Maze, sender: np.ndarray, receiver: np.ndarray) -> np.ndarray:
+    """The MI reward (uniform p(a)) of a batch of states given by sender and receiver cells."""
+    return mutual_information(maze.token_probabilities(np.asarray(sender), np.asarray(receiver)))
+
+
+def mi_reward_table(maze: Maze) -> np.ndarray:
+    """MI reward of every state, shape ``(n_sender_cells, n_receiver_cells)``."""
+    s = np.arange(maze.n_sender_cells)[:, None]
+    r = np.arange(maze.n_receiver_cells)[None, :]
+    return state_mi(maze, *np.broadcast_arrays(s, r))
+
+
+def mi_heatmap(config: PBMazeConfig) -> np.ndarray:
+    """The paper's heat map: for each sender cell ``[y, x]``, the largest MI reward over the
+    receiver's cells; NaN on the sender's walls."""
+    maze = Maze.from_config(config)
+    best = mi_reward_table(maze).max(axis=1).reshape(maze.sender_floor.shape)
+    return np.where(maze.sender_floor, best, np.nan)
