@@ -178,7 +178,8 @@ class PBMazeConfig:
         x, y = cell
         if not (0 <= x < self.sender_length and 0 <= y < ROWS):
             raise ValueError(
-                f"{name} {cell} is outside the sender's room (x in [0, {self.sender_length - 1}], y in [0, 2])"
+                f"{name} {cell} is outside the sender's room "
+                f"(x in [0, {self.sender_length - 1}], y in [0, 2])"
             )
 
     # ------------------------------------------------------------------ derived facts
