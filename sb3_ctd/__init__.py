@@ -5,7 +5,16 @@ Importing the package registers ``sb3_ctd/SPBMaze-v0``, ``sb3_ctd/MPBMaze-v0`` a
 
 import gymnasium as gym
 
-from sb3_ctd.envs import Booth, Maze, PBMazeConfig, PBMazeEnv
+from sb3_ctd.envs import (
+    Booth,
+    JointActionWrapper,
+    Maze,
+    MIRewardWrapper,
+    PBMazeConfig,
+    PBMazeEnv,
+    PBMazeParallelEnv,
+    SingleAgentView,
+)
 from sb3_ctd.mi import mi_heatmap, mutual_information
 
 __version__ = "0.1.0"
@@ -26,9 +35,13 @@ _register()
 
 __all__ = [
     "Booth",
+    "JointActionWrapper",
+    "MIRewardWrapper",
     "Maze",
     "PBMazeConfig",
     "PBMazeEnv",
+    "PBMazeParallelEnv",
+    "SingleAgentView",
     "__version__",
     "mi_heatmap",
     "mutual_information",

@@ -2,17 +2,23 @@
 
 from sb3_ctd.envs.config import Booth, PBMazeConfig
 from sb3_ctd.envs.core import ACTION_NAMES, N_ACTIONS, TOKEN_VALUES, Maze, MazeState
+from sb3_ctd.envs.parallel import PBMazeParallelEnv
 from sb3_ctd.envs.pbmaze import PBMazeEnv, make_mpbmaze, make_spbmaze
+from sb3_ctd.envs.wrappers import JointActionWrapper, MIRewardWrapper, SingleAgentView
 
 __all__ = [
     "ACTION_NAMES",
     "N_ACTIONS",
     "TOKEN_VALUES",
     "Booth",
+    "JointActionWrapper",
+    "MIRewardWrapper",
     "Maze",
     "MazeState",
     "PBMazeConfig",
     "PBMazeEnv",
+    "PBMazeParallelEnv",
+    "SingleAgentView",
     "make_mpbmaze",
     "make_spbmaze",
 ]

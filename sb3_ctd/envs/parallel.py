@@ -1,0 +1,99 @@
+"""PBMaze as a PettingZoo ``ParallelEnv`` (agents ``"sender"`` and ``"receiver"``).
+
+A thin view of :class:`~sb3_ctd.envs.pbmaze.PBMazeEnv`: every step is the central env's step, so
+the dynamics, the seeding and the ``info`` keys are the same in both APIs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import N_ACTIONS
+from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.envs.wrappers import AGENTS, as_action
+
+
+class PBMazeParallelEnv(ParallelEnv[str, np.ndarray, int]):
+    """The phone-booth maze with one ``Discrete(7)`` action and one flat ``Box`` observation per agent.
+
+    Both agents get the shared team reward and the central env's ``info`` dict; both leave
+    ``agents`` together when the episode ends. :meth:`state` is the central env's global state,
+    for centralised learners (QMIX, MAA2C).
+
+    :param config: the maze; SPBMaze when None.
+    :param render_mode: ``"ansi"`` or ``"rgb_array"``.
+    """
+
+    metadata = {
+        "name": "pbmaze_v0",
+        "render_modes": PBMazeEnv.metadata["render_modes"],
+        "render_fps": PBMazeEnv.metadata["render_fps"],
+        "is_parallelizable": True,
+    }
+
+    def __init__(self, config: PBMazeConfig | None = None, render_mode: str | None = None) -> None:
+        #: the central env every step is delegated to
+        self.env = PBMazeEnv(config, render_mode=render_mode)
+        self.config = self.env.config
+        self.render_mode = render_mode
+        self.possible_agents = list(AGENTS)
+        self.agents: list[str] = []
+        self.observation_spaces = {a: self.env.observation_space[a] for a in AGENTS}
+        self.action_spaces = {a: spaces.Discrete(N_ACTIONS) for a in AGENTS}
+        self.state_space = self.env.state_space
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[self._check_agent(agent)]
+
+    def action_space(self, agent: str) -> spaces.Discrete:
+        return self.action_spaces[self._check_agent(agent)]
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.agents = self.possible_agents[:]
+        return obs, {a: dict(info) for a in AGENTS}
+
+    def step(self, actions: Mapping[str, Any]):
+        if not self.agents:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        if not isinstance(actions, Mapping):
+            raise ValueError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
+        if set(actions) != set(AGENTS):
+            missing = sorted(set(AGENTS) - set(actions))
+            unknown = sorted(set(actions) - set(AGENTS), key=str)
+            raise ValueError(
+                f"actions must have exactly the keys {list(AGENTS)}: missing {missing}, unknown {unknown}"
+            )
+        joint = tuple(as_action(actions[a], N_ACTIONS, f"actions[{a!r}]") for a in AGENTS)
+        obs, reward, terminated, truncated, info = self.env.step(joint)
+        if terminated or truncated:
+            self.agents = []
+        return (
+            obs,
+            {a: reward for a in AGENTS},
+            {a: terminated for a in AGENTS},
+            {a: truncated for a in AGENTS},
+            {a: dict(info) for a in AGENTS},
+        )
+
+    def state(self) -> np.ndarray:
+        return self.env.state()
+
+    def render(self) -> str | np.ndarray | None:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+    def _check_agent(self, agent: str) -> str:
+        if agent not in self.observation_spaces:
+            raise ValueError(f"agent must be one of {self.possible_agents}, got {agent!r}")
+        return agent
