@@ -108,7 +108,7 @@ class PBMazeEnv(gym.Env):
         reward = self._step_reward[s][r][a_s] + self._exit_reward[next_r][goal]
         info = self._info()
         info["mi"] = self._mi[s][r]
-        info["mi_table"] = self._mi_table[s][r]
+        info["mi_table"] = self._mi_table[s][r].copy()
         info["message_delivered"] = delivered
         return self._obs(), reward, terminated, truncated, info
 

@@ -1,0 +1,369 @@
+"""The recurrent multi-agent Q-learning base that IQL, OBL, CTDL, DIAL and CTDUL extend.
+
+Subclasses change the learner through a few hooks rather than by copying the loop:
+
+- :meth:`_extra_fields` registers per-step fields stored with each episode (``mi_table``, ...);
+- :meth:`_step_extras` fills them at rollout time, from the env's ``info`` or its state;
+- :meth:`_select_actions` is the behaviour policy (Boltzmann here, epsilon-greedy in IQL);
+- :meth:`_rewards` shapes the stored task reward at training time (``beta * mi`` in CTDL);
+- :meth:`_td_targets` computes the targets (double-Q here, fictitious in OBL);
+- :meth:`_extra_losses` adds losses (the MI loss of CTDL, DIAL's loss).
+
+Replay ratio: the paper updates once per environment step, which on a 2-core machine costs hours
+per seed. Here ``gradient_steps`` updates are done per *finished episode* (with ``n_envs``
+environments stepped in lockstep); it is a parameter.
+"""
+
+from __future__ import annotations
+
+import io
+import pathlib
+import pickle
+import sys
+import time
+import zipfile
+from collections import defaultdict
+from typing import Any, NamedTuple, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import obs_as_tensor, polyak_update, safe_mean
+
+from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
+from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import Maze
+
+SelfAlgorithm = TypeVar("SelfAlgorithm", bound="RecurrentMultiAgentAlgorithm")
+
+
+class StepContext(NamedTuple):
+    """What the learner knew when it chose the joint action of one vectorised step."""
+
+    observations: dict[str, np.ndarray]  # agent -> (n_envs, obs_dim)
+    state_before: LSTMStates  # recurrent state before reading these observations
+    state_after: LSTMStates  # recurrent state after reading them (the Q-values' state)
+    q_values: dict[str, th.Tensor]  # agent -> (n_envs, n_actions)
+    actions: np.ndarray  # (n_envs, 2)
+
+
+def masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    mask = mask.to(values.dtype)
+    return (values * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def reset_states(state: LSTMStates, episode_start: np.ndarray) -> LSTMStates:
+    """Zero the recurrent state of the envs whose episode starts now."""
+    keep = th.as_tensor(~np.asarray(episode_start, dtype=bool), dtype=state.h.dtype, device=state.h.device)
+    keep = keep.view(1, -1, 1)
+    return LSTMStates(state.h * keep, state.c * keep)
+
+
+class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
+    """Recurrent Q-learning for the two PBMaze agents, with episode replay and target networks.
+
+    :param policy: ``"MlpLstmPolicy"`` (the C-Net) or a subclass of :class:`MlpLstmPolicy`.
+    :param env: a PBMaze env (``gym.make("sb3_ctd/SPBMaze-v0")``, a wrapper of one, or a VecEnv of them).
+    :param learning_rate: Adam's learning rate (the paper: 1e-4).
+    :param buffer_size: replay capacity in transitions (whole episodes are stored).
+    :param learning_starts: uniformly random joint actions for this many env steps first.
+    :param batch_size: episodes per gradient update.
+    :param gamma: discount factor.
+    :param target_update_interval: copy the online networks to the targets every this many updates.
+    :param gradient_steps: gradient updates per finished episode (the replay ratio).
+    :param temperature: Boltzmann temperature of the policy's distribution.
+    :param max_grad_norm: gradient clipping.
+    """
+
+    policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
+    policy: MlpLstmPolicy
+    replay_buffer: EpisodeReplayBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MlpLstmPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 10_000,
+        learning_starts: int = 1000,
+        batch_size: int = 32,
+        gamma: float = 0.99,
+        target_update_interval: int = 100,
+        gradient_steps: int = 1,
+        temperature: float = 1.0,
+        max_grad_norm: float = 10.0,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            supported_action_spaces=(spaces.MultiDiscrete,),
+        )
+        _check_positive(buffer_size=buffer_size, batch_size=batch_size, target_update_interval=target_update_interval)
+        if gradient_steps < 0 or learning_starts < 0:
+            raise ValueError("gradient_steps and learning_starts must be >= 0")
+        if temperature <= 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
+        self.buffer_size = buffer_size
+        self.learning_starts = learning_starts
+        self.batch_size = batch_size
+        self.gamma = gamma
+        self.target_update_interval = target_update_interval
+        self.gradient_steps = gradient_steps
+        self.temperature = temperature
+        self.max_grad_norm = max_grad_norm
+        self.maze_config: PBMazeConfig | None = self._env_config() if self.env is not None else None
+        self._algorithm = type(self).__name__  # saved with the model: load() checks it
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ set-up
+    def _env_config(self) -> PBMazeConfig:
+        assert self.env is not None
+        try:
+            config = self.env.get_attr("config", indices=0)[0]
+        except AttributeError:
+            config = None
+        if not isinstance(config, PBMazeConfig):
+            raise ValueError(
+                f"{type(self).__name__} needs a PBMaze environment (an env with a PBMazeConfig `config`), "
+                f"e.g. gym.make('sb3_ctd/SPBMaze-v0')"
+            )
+        return config
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        if self.env is not None:
+            self.maze_config = self._env_config()
+        if self.maze_config is None:
+            raise ValueError("no PBMaze config: pass an env")
+        self.maze = Maze.from_config(self.maze_config)
+        self._rng = np.random.default_rng(self.seed)
+        obs_dims = {a: int(np.prod(self.observation_space[a].shape)) for a in AGENTS}
+        self.replay_buffer = EpisodeReplayBuffer(
+            self.buffer_size, self.maze_config.episode_limit, obs_dims, self._extra_fields(), self.device
+        )
+        kwargs = {"temperature": self.temperature, **self.policy_kwargs}
+        self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
+        self.policy = self.policy.to(self.device)
+        self._collector = None
+        self._lstm_states: LSTMStates | None = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states", "_episode_flags"]
+
+    # ------------------------------------------------------------------ hooks
+    def _extra_fields(self) -> dict[str, FieldSpec]:
+        """Per-step fields stored with every episode, name -> (shape, dtype)."""
+        return {}
+
+    def _step_extras(self, context: StepContext, infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+        """Values of :meth:`_extra_fields` for one vectorised step (after the env stepped)."""
+        return {}
+
+    def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
+        """Behaviour policy: sample each agent's action from softmax(Q / temperature)."""
+        probs = th.stack([self.policy.probabilities(q_values[a]) for a in AGENTS], dim=1)
+        return th.multinomial(probs.flatten(0, 1), 1, generator=None).view(-1, len(AGENTS)).cpu().numpy()
+
+    def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
+        """The training reward of each stored step (the env's reward here)."""
+        return batch.rewards
+
+    def _td_targets(self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor) -> th.Tensor:
+        """Double-Q targets ``r_t + gamma * Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``.
+
+        The time limit counts as terminal: the limit is part of the task and the recurrent agents
+        can count steps, so bootstrapping past it would value steps that cannot happen.
+        """
+        agent = AGENTS[agent_index]
+        q_target = self.policy.q_net_target[agent](batch.observations[agent].transpose(0, 1)).q_values
+        q_target = q_target.transpose(0, 1)[:, 1:]
+        best = q_online[:, 1:].argmax(-1, keepdim=True)
+        next_value = q_target.gather(-1, best).squeeze(-1)
+        return self._rewards(batch) + self.gamma * (~batch.dones).float() * next_value
+
+    def _extra_losses(self, batch: EpisodeBatch, agent_index: int, output: CNetOutput) -> dict[str, th.Tensor]:
+        """Losses added to agent ``agent_index``'s TD loss; ``output`` is its online unroll (batch-first)."""
+        return {}
+
+    # ------------------------------------------------------------------ training
+    def train(self, gradient_steps: int, batch_size: int) -> None:
+        """``gradient_steps`` updates of both agents on episodes sampled from the replay."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        logs: dict[str, list[float]] = defaultdict(list)
+        for _ in range(gradient_steps):
+            batch = self.replay_buffer.sample(batch_size, self._rng)
+            loss = th.zeros((), device=self.device)
+            for k, agent in enumerate(AGENTS):
+                out = self.policy.q_net[agent](batch.observations[agent].transpose(0, 1))
+                out = CNetOutput(out.q_values.transpose(0, 1), out.message.transpose(0, 1), out.state, out.features.transpose(0, 1))
+                q_taken = out.q_values[:, :-1].gather(-1, batch.actions[..., k : k + 1]).squeeze(-1)
+                with th.no_grad():
+                    targets = self._td_targets(batch, k, out.q_values.detach())
+                td_loss = 0.5 * masked_mean((q_taken - targets) ** 2, batch.mask)
+                logs[f"{agent}_td_loss"].append(td_loss.item())
+                loss = loss + td_loss
+                for name, extra in self._extra_losses(batch, k, out).items():
+                    logs[f"{agent}_{name}"].append(extra.item())
+                    loss = loss + extra
+            self.policy.optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(self.policy.q_net.parameters(), self.max_grad_norm)
+            self.policy.optimizer.step()
+            self._n_updates += 1
+            if self._n_updates % self.target_update_interval == 0:
+                polyak_update(self.policy.q_net.parameters(), self.policy.q_net_target.parameters(), 1.0)
+            logs["loss"].append(loss.item())
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for name, values in logs.items():
+            self.logger.record(f"train/{name}", float(np.mean(values)))
+
+    # ------------------------------------------------------------------ rollout
+    def _rollout_step(self, callback: BaseCallback) -> tuple[bool, int]:
+        """Step every env once; store finished episodes. Returns (continue, episodes finished)."""
+        assert self.env is not None and self._last_obs is not None
+        n_envs = self.env.num_envs
+        if self._collector is None or self._collector.n_envs != n_envs:
+            self._collector = self.replay_buffer.new_collector(n_envs)
+            self._lstm_states = self.policy.initial_state(n_envs)
+            self._last_episode_starts = np.ones(n_envs, dtype=bool)
+            self._episode_flags = np.zeros(n_envs, dtype=bool)
+        obs = self._last_obs
+        state_before = reset_states(self._lstm_states, self._last_episode_starts)
+        self.policy.set_training_mode(False)
+        with th.no_grad():
+            q_values, _, state_after = self.policy.step(obs_as_tensor(obs, self.device), state_before)
+        if self.num_timesteps < self.learning_starts:
+            actions = self._rng.integers(0, self.action_space.nvec, size=(n_envs, len(AGENTS)))
+        else:
+            actions = self._select_actions(q_values)
+        context = StepContext(obs, state_before, state_after, q_values, actions)
+        new_obs, rewards, dones, infos = self.env.step(actions)
+        self.num_timesteps += n_envs
+        callback.update_locals(locals())
+        if not callback.on_step():
+            return False, 0
+        self._update_info_buffer(infos, dones)
+        truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos])
+        self._episode_flags |= np.array([bool(info.get("message_delivered", False)) for info in infos])
+        step = {f"obs/{a}": obs[a] for a in AGENTS}
+        step.update(actions=actions, rewards=rewards, terminated=dones & ~truncated)
+        step.update(self._step_extras(context, infos))
+        self._collector.add(step)
+        finished = np.flatnonzero(dones)
+        for i in finished:
+            self.replay_buffer.add(self._collector.finish(int(i), infos[i]["terminal_observation"]))
+            self._delivery_window.append(float(self._episode_flags[i]))
+            self._episode_flags[i] = False
+        self._episode_num += len(finished)
+        self._last_obs = new_obs
+        self._last_episode_starts = dones
+        self._lstm_states = state_after
+        return True, len(finished)
+
+    def learn(
+        self: SelfAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 100,
+        tb_log_name: str = "run",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfAlgorithm:
+        """Train for ``total_timesteps`` env steps (summed over envs).
+
+        :param log_interval: dump the logs every this many finished episodes.
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        if reset_num_timesteps or self._collector is None:
+            self._collector = None
+        if not hasattr(self, "_delivery_window") or reset_num_timesteps:
+            self._delivery_window: list[float] = []
+        callback.on_training_start(locals(), globals())
+        last_logged = self._episode_num
+        while self.num_timesteps < total_timesteps:
+            keep_going, n_finished = self._rollout_step(callback)
+            if not keep_going:
+                break
+            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+            if n_finished and self.num_timesteps >= self.learning_starts and self.gradient_steps > 0:
+                self.train(self.gradient_steps * n_finished, self.batch_size)
+            if log_interval and self._episode_num - last_logged >= log_interval:
+                last_logged = self._episode_num
+                self._dump_logs()
+        callback.on_training_end()
+        return self
+
+    def _dump_logs(self) -> None:
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / elapsed)
+        self.logger.record("time/episodes", self._episode_num, exclude="tensorboard")
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        window = self._delivery_window[-self._stats_window_size :]
+        if window:
+            self.logger.record("rollout/delivery_rate", float(np.mean(window)))
+        self._record_exploration()
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    def _record_exploration(self) -> None:
+        """Log the behaviour policy's exploration parameter (subclasses that have one)."""
+
+    # ------------------------------------------------------------------ persistence
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Pickle the episode replay (SB3's off-policy convention), e.g. to resume training."""
+        save_to_pkl(path, self.replay_buffer, self.verbose)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        buffer = load_from_pkl(path, self.verbose)
+        if not isinstance(buffer, EpisodeReplayBuffer) or buffer.fields != self.replay_buffer.fields:
+            raise ValueError(f"{path}: not an episode replay of this model (fields differ)")
+        self.replay_buffer = buffer
+
+    @classmethod
+    def load(cls: type[SelfAlgorithm], path: str | pathlib.Path | io.BufferedIOBase, env: GymEnv | None = None, **kwargs) -> SelfAlgorithm:
+        """SB3's ``load`` with clear errors for a corrupt file or one of another algorithm."""
+        try:
+            model = super().load(path, env=env, **kwargs)
+        except (zipfile.BadZipFile, EOFError, KeyError, pickle.UnpicklingError) as error:
+            raise ValueError(f"{path}: not a readable sb3-ctd model file ({error})") from error
+        except ValueError as error:
+            raise ValueError(f"{path}: cannot load this model here: {error}") from error
+        saved = model.__dict__.get("_algorithm")
+        if saved != cls.__name__:
+            raise ValueError(f"{path}: a {saved or 'non-sb3-ctd'} model, not a {cls.__name__} model")
+        return model
+
+
+def _check_positive(**values: int) -> None:
+    for name, value in values.items():
+        if value <= 0:
+            raise ValueError(f"{name} must be > 0, got {value}")

@@ -1,0 +1,148 @@
+"""Episode replay: whole episodes stored in fixed-size arrays and sampled as padded batches.
+
+Recurrent Q-learning unrolls the LSTM from a zero state over each sampled episode (R2D2 with whole
+episodes, which PBMaze keeps short), so the unit of storage is the episode, not the transition.
+Subclasses of the learner register extra per-step fields (MI tables, fictitious observations,
+delivery flags, global states) by name; the buffer stores and samples them like the core fields.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+
+FieldSpec = tuple[tuple[int, ...], np.dtype]
+
+
+class EpisodeBatch(NamedTuple):
+    """A batch of episodes, padded to the longest one (``T`` steps, ``T + 1`` observations)."""
+
+    observations: dict[str, th.Tensor]  # agent -> (B, T + 1, obs_dim)
+    actions: th.Tensor  # (B, T, n_agents) long
+    rewards: th.Tensor  # (B, T)
+    dones: th.Tensor  # (B, T): the step ended the episode (terminated or truncated)
+    terminated: th.Tensor  # (B, T): the step ended the episode by termination
+    mask: th.Tensor  # (B, T): the step exists
+    extras: dict[str, th.Tensor]  # name -> (B, T, *shape)
+    lengths: th.Tensor  # (B,)
+
+
+def _core_fields(obs_dims: dict[str, int], n_agents: int) -> dict[str, FieldSpec]:
+    fields: dict[str, FieldSpec] = {f"obs/{a}": ((d,), np.dtype(np.float32)) for a, d in obs_dims.items()}
+    fields.update(
+        actions=((n_agents,), np.dtype(np.int64)),
+        rewards=((), np.dtype(np.float32)),
+        terminated=((), np.dtype(bool)),
+    )
+    return fields
+
+
+class EpisodeCollector:
+    """Builds the current episode of each of ``n_envs`` environments, one vectorised step at a time."""
+
+    def __init__(self, n_envs: int, max_length: int, fields: dict[str, FieldSpec]):
+        self.n_envs, self.max_length, self.fields = n_envs, max_length, fields
+        self.data = {
+            name: np.zeros((n_envs, max_length + 1, *shape), dtype=dtype) for name, (shape, dtype) in fields.items()
+        }
+        self.t = np.zeros(n_envs, dtype=np.int64)
+
+    def add(self, values: dict[str, np.ndarray]) -> None:
+        """Write one step (every env at its own current position)."""
+        if (self.t >= self.max_length).any():
+            raise RuntimeError(f"an episode ran longer than the maze's episode_limit ({self.max_length})")
+        rows = np.arange(self.n_envs)
+        for name, value in values.items():
+            self.data[name][rows, self.t] = value
+        self.t += 1
+
+    def finish(self, env_index: int, final_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Close env ``env_index``'s episode with its final observation; return it and start anew."""
+        length = int(self.t[env_index])
+        episode = {name: array[env_index, : length + 1].copy() for name, array in self.data.items()}
+        for agent, obs in final_obs.items():
+            episode[f"obs/{agent}"][length] = obs
+        episode["length"] = np.array(length)
+        self.t[env_index] = 0
+        for array in self.data.values():
+            array[env_index] = 0
+        return episode
+
+
+class EpisodeReplayBuffer:
+    """A ring buffer of whole episodes with registered extra per-step fields.
+
+    :param buffer_size: capacity in transitions, as in SB3 (``buffer_size // max_length`` episodes).
+    :param max_length: the longest possible episode (the maze's ``episode_limit``).
+    :param obs_dims: observation size of each agent.
+    :param extra_fields: name -> (per-step shape, dtype) of fields a subclass stores.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        max_length: int,
+        obs_dims: dict[str, int],
+        extra_fields: dict[str, FieldSpec] | None = None,
+        device: th.device | str = "cpu",
+    ):
+        self.max_length = max_length
+        self.capacity = max(1, buffer_size // max_length)
+        self.agents = tuple(obs_dims)
+        self.extra_names = tuple(extra_fields or {})
+        self.fields = {**_core_fields(obs_dims, len(obs_dims)), **(extra_fields or {})}
+        self.device = th.device(device)
+        self.storage = {
+            name: np.zeros((self.capacity, max_length + 1, *shape), dtype=dtype)
+            for name, (shape, dtype) in self.fields.items()
+        }
+        self.lengths = np.zeros(self.capacity, dtype=np.int64)
+        self.pos = 0
+        self.full = False
+
+    def new_collector(self, n_envs: int) -> EpisodeCollector:
+        return EpisodeCollector(n_envs, self.max_length, self.fields)
+
+    def __len__(self) -> int:
+        return self.capacity if self.full else self.pos
+
+    def add(self, episode: dict[str, np.ndarray]) -> None:
+        length = int(episode["length"])
+        if not 1 <= length <= self.max_length:
+            raise ValueError(f"episode length {length} outside [1, {self.max_length}]")
+        for name, array in self.storage.items():
+            array[self.pos] = 0
+            array[self.pos, : length + 1] = episode[name][: length + 1]
+        self.lengths[self.pos] = length
+        self.pos = (self.pos + 1) % self.capacity
+        self.full = self.full or self.pos == 0
+
+    def sample(self, batch_size: int, rng: np.random.Generator) -> EpisodeBatch:
+        if len(self) == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        return self.get(rng.integers(len(self), size=batch_size))
+
+    def get(self, indices: np.ndarray) -> EpisodeBatch:
+        """The episodes at ``indices`` as a padded batch on the buffer's device."""
+        lengths = self.lengths[indices]
+        horizon = int(lengths.max())
+        steps = np.arange(horizon)
+
+        def tensor(name: str, length: int) -> th.Tensor:
+            return th.as_tensor(self.storage[name][indices, :length], device=self.device)
+
+        mask = th.as_tensor(steps[None, :] < lengths[:, None], device=self.device)
+        terminated = tensor("terminated", horizon) & mask
+        dones = th.as_tensor(steps[None, :] == lengths[:, None] - 1, device=self.device)
+        return EpisodeBatch(
+            observations={a: tensor(f"obs/{a}", horizon + 1) for a in self.agents},
+            actions=tensor("actions", horizon),
+            rewards=tensor("rewards", horizon),
+            dones=dones,
+            terminated=terminated,
+            mask=mask,
+            extras={name: tensor(name, horizon) for name in self.extra_names},
+            lengths=th.as_tensor(lengths, device=self.device),
+        )

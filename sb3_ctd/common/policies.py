@@ -1,0 +1,234 @@
+"""The C-Net policy: one recurrent dueling Q-network per agent (R2D2 body with a DIAL message head)."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+AGENTS = ("sender", "receiver")
+
+
+class LSTMStates(NamedTuple):
+    """Recurrent state of both agents: ``h`` and ``c`` of shape ``(2 agents, n_envs, hidden)``."""
+
+    h: th.Tensor
+    c: th.Tensor
+
+
+class CNetOutput(NamedTuple):
+    q_values: th.Tensor  # (T, B, n_actions)
+    message: th.Tensor  # (T, B): the real-valued DIAL message
+    state: tuple[th.Tensor, th.Tensor]  # LSTM (h, c), each (1, B, hidden)
+    features: th.Tensor  # (T, B, lstm_hidden): LSTM outputs, for heads that subclasses add
+
+
+class CNet(nn.Module):
+    """LSTM on the flat observation, then a two-layer MLP with dueling value/advantage heads
+    (Q-values) and a one-unit message head (used by DIAL).
+
+    Sequences are time-major, ``(T, B, obs_dim)``, so that one ATen LSTM call unrolls a whole
+    batch of episodes.
+    """
+
+    def __init__(self, obs_dim: int, n_actions: int, lstm_hidden_size: int = 128, hidden_size: int = 128):
+        super().__init__()
+        self.lstm = nn.LSTM(obs_dim, lstm_hidden_size)
+        self.trunk = nn.Sequential(
+            nn.Linear(lstm_hidden_size, hidden_size),
+            nn.ReLU(),
+            nn.Linear(hidden_size, hidden_size),
+            nn.ReLU(),
+        )
+        self.value = nn.Linear(hidden_size, 1)
+        self.advantage = nn.Linear(hidden_size, n_actions)
+        self.message = nn.Linear(hidden_size, 1)
+        for name, param in self.named_parameters():
+            if "weight" in name:
+                nn.init.xavier_uniform_(param)
+            else:
+                nn.init.zeros_(param)
+
+    def forward(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor] | None = None) -> CNetOutput:
+        features, new_state = self.lstm(obs, state)
+        hidden = self.trunk(features)
+        advantage = self.advantage(hidden)
+        q_values = self.value(hidden) + advantage - advantage.mean(dim=-1, keepdim=True)
+        return CNetOutput(q_values, self.message(hidden).squeeze(-1), new_state, features)
+
+
+class MlpLstmPolicy(BasePolicy):
+    """C-Net policy for the two PBMaze agents; no parameters are shared between the roles.
+
+    Holds ``q_net`` and ``q_net_target`` (``nn.ModuleDict`` keyed by agent name) and one Adam
+    optimizer over both online networks (Adam is per-parameter, so this equals one optimizer per
+    agent). Actions are joint, ``MultiDiscrete([7, 7])`` ordered ``(sender, receiver)``; the
+    recurrent state is carried like sb3-contrib's ``RecurrentPPO``.
+
+    :param temperature: the Boltzmann temperature of :meth:`action_probabilities` (the policy's
+        distribution, softmax of Q over the temperature).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Dict,
+        action_space: spaces.MultiDiscrete,
+        lr_schedule: Schedule,
+        lstm_hidden_size: int = 128,
+        hidden_size: int = 128,
+        temperature: float = 1.0,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ):
+        super().__init__(
+            observation_space,
+            action_space,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=False,
+        )
+        if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(AGENTS):
+            raise ValueError(f"MlpLstmPolicy needs Dict observations with keys {AGENTS}, got {observation_space}")
+        if not isinstance(action_space, spaces.MultiDiscrete) or len(action_space.nvec) != 2:
+            raise ValueError(f"MlpLstmPolicy needs MultiDiscrete([n, n]) joint actions, got {action_space}")
+        self.lstm_hidden_size = lstm_hidden_size
+        self.hidden_size = hidden_size
+        self.temperature = float(temperature)
+        self.n_actions = [int(n) for n in action_space.nvec]
+        self.q_net = self._make_networks()
+        self.q_net_target = self._make_networks()
+        self.q_net_target.load_state_dict(self.q_net.state_dict())
+        self.q_net_target.requires_grad_(False)
+        self.q_net_target.train(False)
+        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _make_networks(self) -> nn.ModuleDict:
+        return nn.ModuleDict(
+            {
+                agent: CNet(
+                    int(np.prod(self.observation_space[agent].shape)),
+                    n,
+                    self.lstm_hidden_size,
+                    self.hidden_size,
+                )
+                for agent, n in zip(AGENTS, self.n_actions)
+            }
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            lstm_hidden_size=self.lstm_hidden_size,
+            hidden_size=self.hidden_size,
+            temperature=self.temperature,
+            lr_schedule=self._dummy_schedule,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+        )
+        return data
+
+    @staticmethod
+    def _dummy_schedule(_: float) -> float:
+        return 0.0
+
+    # ------------------------------------------------------------------ recurrent stepping
+    def initial_state(self, n_envs: int) -> LSTMStates:
+        zeros = th.zeros(len(AGENTS), n_envs, self.lstm_hidden_size, device=self.device)
+        return LSTMStates(zeros, zeros.clone())
+
+    def step(
+        self, obs: dict[str, th.Tensor], state: LSTMStates, episode_start: th.Tensor | None = None
+    ) -> tuple[dict[str, th.Tensor], dict[str, th.Tensor], LSTMStates]:
+        """One time step for a batch of envs: Q-values and messages per agent and the new state.
+
+        ``episode_start`` (bool, one per env) zeroes the state first, as an episode begins.
+        """
+        if episode_start is not None:
+            keep = (~episode_start.bool()).float().view(1, -1, 1)
+            state = LSTMStates(state.h * keep, state.c * keep)
+        q_values, messages, hs, cs = {}, {}, [], []
+        for k, agent in enumerate(AGENTS):
+            out = self.q_net[agent](obs[agent].float().unsqueeze(0), (state.h[k : k + 1], state.c[k : k + 1]))
+            q_values[agent], messages[agent] = out.q_values[0], out.message[0]
+            hs.append(out.state[0])
+            cs.append(out.state[1])
+        return q_values, messages, LSTMStates(th.cat(hs), th.cat(cs))
+
+    def probabilities(self, q_values: th.Tensor) -> th.Tensor:
+        """The policy's distribution over actions: softmax of Q over the temperature."""
+        return th.softmax(q_values / self.temperature, dim=-1)
+
+    # ------------------------------------------------------------------ SB3 API
+    def _prepare(
+        self,
+        observation: dict[str, np.ndarray],
+        state: tuple[np.ndarray, np.ndarray] | None,
+        episode_start: np.ndarray | None,
+    ) -> tuple[dict[str, th.Tensor], LSTMStates, th.Tensor, bool]:
+        if not isinstance(observation, dict) or set(observation) != set(AGENTS):
+            raise ValueError(f"observation must be a dict with keys {AGENTS}")
+        obs_tensor, vectorized = self.obs_to_tensor(observation)
+        n_envs = obs_tensor[AGENTS[0]].shape[0]
+        if state is None:
+            lstm_state = self.initial_state(n_envs)
+        else:
+            h, c = (th.as_tensor(np.asarray(x), dtype=th.float32, device=self.device) for x in state)
+            expected = (len(AGENTS), n_envs, self.lstm_hidden_size)
+            if tuple(h.shape) != expected or tuple(c.shape) != expected:
+                raise ValueError(f"state must be a pair of arrays of shape {expected}, got {tuple(h.shape)}")
+            lstm_state = LSTMStates(h, c)
+        if episode_start is None:
+            episode_start = np.zeros(n_envs, dtype=bool)
+        starts = th.as_tensor(np.asarray(episode_start, dtype=bool).reshape(n_envs), device=self.device)
+        return obs_tensor, lstm_state, starts, vectorized
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Joint actions ``(n_envs, 2)`` (or ``(2,)`` for one observation) and the next state.
+
+        Greedy when ``deterministic``, else sampled from :meth:`probabilities`.
+        """
+        probs, q_values, new_state, vectorized = self._forward_numpy(observation, state, episode_start)
+        if deterministic:
+            actions = q_values.argmax(-1)
+        else:
+            u = np.random.random_sample(probs.shape[:-1] + (1,))
+            actions = (probs.cumsum(-1) < u).sum(-1).clip(max=probs.shape[-1] - 1)
+        if not vectorized:
+            actions = actions[0]
+        return actions, new_state
+
+    def action_probabilities(
+        self,
+        observation: dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """The policy's action distribution ``(n_envs, 2, n_actions)`` and the next state."""
+        probs, _, new_state, _ = self._forward_numpy(observation, state, episode_start)
+        return probs, new_state
+
+    def _forward_numpy(self, observation, state, episode_start):
+        self.set_training_mode(False)
+        obs_tensor, lstm_state, starts, vectorized = self._prepare(observation, state, episode_start)
+        with th.no_grad():
+            q, _, new_state = self.step(obs_tensor, lstm_state, starts)
+            q_values = th.stack([q[a] for a in AGENTS], dim=1)  # (n, 2, n_actions)
+            probs = self.probabilities(q_values)
+        return probs.cpu().numpy(), q_values.cpu().numpy(), (new_state.h.cpu().numpy(), new_state.c.cpu().numpy()), vectorized
+
+    def _predict(self, observation, deterministic: bool = False) -> th.Tensor:  # pragma: no cover - SB3 hook
+        raise NotImplementedError("MlpLstmPolicy is recurrent: use predict(obs, state, episode_start)")
+
+    def forward(self, obs, deterministic: bool = False):  # pragma: no cover - SB3 hook
+        raise NotImplementedError("MlpLstmPolicy is recurrent: use step() or predict()")

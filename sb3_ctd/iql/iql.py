@@ -1,0 +1,61 @@
+"""IQL: independent recurrent Q-learning, one C-Net per agent, epsilon-greedy."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
+from sb3_ctd.common.policies import AGENTS
+
+
+class IQL(RecurrentMultiAgentAlgorithm):
+    """Independent Q-learning (Tan 1993) with the recurrent C-Net and double-Q targets.
+
+    Each agent treats the other as part of the environment. IQL + IR (the paper's intermediate
+    reward baseline) is IQL on a maze with ``use_intermediate_reward=True``, e.g.
+    ``gym.make("sb3_ctd/SPBMaze-v0", use_intermediate_reward=True)``; in the CLI it is ``iql_ir``.
+
+    :param exploration_initial_eps: epsilon once ``learning_starts`` steps of random play are over.
+    :param exploration_final_eps: the floor of epsilon.
+    :param exploration_decay: epsilon falls by this much per env step (the paper: 1e-5).
+    :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
+    """
+
+    def __init__(
+        self,
+        policy,
+        env,
+        exploration_initial_eps: float = 1.0,
+        exploration_final_eps: float = 0.1,
+        exploration_decay: float = 1e-5,
+        temperature: float = 1.0,
+        **kwargs: Any,
+    ):
+        for name, eps in (("exploration_initial_eps", exploration_initial_eps), ("exploration_final_eps", exploration_final_eps)):
+            if not 0.0 <= eps <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {eps}")
+        if exploration_decay < 0:
+            raise ValueError(f"exploration_decay must be >= 0, got {exploration_decay}")
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_decay = exploration_decay
+        super().__init__(policy, env, temperature=temperature, **kwargs)
+
+    @property
+    def exploration_rate(self) -> float:
+        """Epsilon now: linear decay per env step after the random warm-up, down to the floor."""
+        steps = max(0, self.num_timesteps - self.learning_starts)
+        return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
+
+    def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
+        greedy = np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
+        n_actions = self.action_space.nvec
+        explore = self._rng.random(greedy.shape) < self.exploration_rate
+        random_actions = self._rng.integers(0, n_actions, size=greedy.shape)
+        return np.where(explore, random_actions, greedy)
+
+    def _record_exploration(self) -> None:
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
