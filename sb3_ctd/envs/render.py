@@ -17,15 +17,15 @@ _GLYPHS = {_WALL: "#", _FLOOR: ".", _BOOTH: "B", _DECOY: "d", _RBOOTH: "b", _EXI
 _COLOURS = {
     _WALL: (60, 60, 60),
     _FLOOR: (235, 235, 235),
-    _BOOTH: (220, 60, 60),
+    _BOOTH: (240, 150, 40),
     _DECOY: (160, 160, 200),
-    _RBOOTH: (220, 60, 60),
+    _RBOOTH: (240, 150, 40),
     _EXIT_UP: (90, 190, 90),
     _EXIT_DOWN: (90, 190, 90),
 }
 _SENDER_COLOUR = (40, 80, 220)
 _RECEIVER_COLOUR = (220, 40, 40)
-_COSTLY_COLOUR = (230, 190, 30)
+_COSTLY_COLOUR = (155, 48, 208)  # purple, as the paper marks costly booths
 
 
 def _kinds(maze: Maze) -> np.ndarray:
@@ -63,7 +63,8 @@ def render_ansi(maze: Maze, state: MazeState) -> str:
 
 
 def render_rgb_array(maze: Maze, state: MazeState, cell_px: int = 24) -> np.ndarray:
-    """An ``(H, W, 3)`` uint8 image; costly booths are outlined in yellow, the agents are discs."""
+    """An ``(H, W, 3)`` uint8 image; costly booths are outlined in purple, the agents are discs
+    (sender blue, receiver red; booths orange so that an agent on a booth stays visible)."""
     kinds = _kinds(maze)
     rows, cols = kinds.shape
     palette = np.array([_COLOURS[k] for k in range(len(_COLOURS))], dtype=np.uint8)
