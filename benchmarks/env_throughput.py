@@ -108,9 +108,8 @@ def main(argv: list[str] | None = None) -> None:
 
     cartpole = rates["CartPole-v1 (gym.make)"]
     plain = rates["SPBMaze-v0 (gym.make)"]
-    print(
-        f"# {platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}"
-    )
+    versions = f"Python {platform.python_version()}, numpy {np.__version__}, gymnasium {gym.__version__}"
+    print(f"# {platform.machine()}, {os.cpu_count()} CPUs, {versions}")
     print(f"| {'interface':<44} | {'steps/s':>12} | {'vs CartPole':>11} |")
     print(f"|{'-' * 46}|{'-' * 14}|{'-' * 13}|")
     for name, rate in rates.items():
