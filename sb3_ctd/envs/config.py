@@ -9,6 +9,7 @@ cells are the UP and DOWN exits.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,12 +36,24 @@ class Booth:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "position", _as_cell(self.position, "Booth.position"))
-        if not 0.0 <= float(self.noise) <= 1.0:
+        cost, noise = _as_float(self.cost, "Booth.cost"), _as_float(self.noise, "Booth.noise")
+        if not 0.0 <= noise <= 1.0:
             raise ValueError(f"Booth.noise must be in [0, 1], got {self.noise!r}")
-        if float(self.cost) < 0.0:
+        if cost < 0.0:
             raise ValueError(f"Booth.cost must be >= 0, got {self.cost!r}")
-        object.__setattr__(self, "cost", float(self.cost))
-        object.__setattr__(self, "noise", float(self.noise))
+        object.__setattr__(self, "cost", cost)
+        object.__setattr__(self, "noise", noise)
+
+
+def _as_float(value: Any, name: str) -> float:
+    """A finite float, else a ValueError naming the field (NaN or inf would poison every return)."""
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a float, got {value!r}") from None
+    if not math.isfinite(out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
 
 
 def _as_cell(value: Any, name: str) -> Cell:
@@ -94,7 +107,11 @@ class PBMazeConfig:
         set_ = object.__setattr__
         for name in ("sender_length", "receiver_length", "episode_limit"):
             value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value:
+            try:
+                is_int = not isinstance(value, bool) and int(value) == value
+            except (TypeError, ValueError, OverflowError):
+                is_int = False
+            if not is_int:
                 raise ValueError(f"{name} must be an int, got {value!r}")
             set_(self, name, int(value))
         if self.sender_length < 1:
@@ -109,7 +126,7 @@ class PBMazeConfig:
         booths = tuple(b if isinstance(b, Booth) else Booth(**b) for b in self.booths)
         set_(self, "booths", booths)
         for name in ("correct_reward", "wrong_reward", "intermediate_reward"):
-            set_(self, name, float(getattr(self, name)))
+            set_(self, name, _as_float(getattr(self, name), name))
         set_(self, "reinit_decoys", bool(self.reinit_decoys))
         set_(self, "use_intermediate_reward", bool(self.use_intermediate_reward))
         self._validate_geometry()
