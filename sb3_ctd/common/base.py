@@ -37,7 +37,8 @@ from stable_baselines3.common.utils import obs_as_tensor, polyak_update, safe_me
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
 from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import Maze
+from sb3_ctd.envs.core import N_ACTIONS, Maze
+from sb3_ctd.mi import mutual_information_torch
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="RecurrentMultiAgentAlgorithm")
 
@@ -78,6 +79,13 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     :param gradient_steps: gradient updates per finished episode (the replay ratio).
     :param temperature: Boltzmann temperature of the policy's distribution.
     :param max_grad_norm: gradient clipping.
+    :param beta: weight of the MI reward ``beta * I(A^1; O^2)`` (uniform p(a)) added to every reward.
+    :param kappa: weight of the MI loss ``-kappa * I(A^1; O^2; pi_theta)`` on the sender, with
+        ``pi_theta`` its policy (softmax of Q over the temperature), differentiated through Q.
+    :param alpha: weight of an entropy bonus on the sender's policy (with the MI loss).
+
+    ``beta = kappa = 0`` (the default) is plain recurrent Q-learning; CTDL sets them on OBL, and
+    ``IQL(beta=2, kappa=1)`` is the paper's IQL + MI ablation.
     """
 
     policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
@@ -97,6 +105,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         gradient_steps: int = 1,
         temperature: float = 1.0,
         max_grad_norm: float = 10.0,
+        beta: float = 0.0,
+        kappa: float = 0.0,
+        alpha: float = 0.0,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -118,11 +129,17 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.MultiDiscrete,),
         )
-        _check_positive(buffer_size=buffer_size, batch_size=batch_size, target_update_interval=target_update_interval)
+        _check_positive(
+            buffer_size=buffer_size, batch_size=batch_size, target_update_interval=target_update_interval
+        )
         if gradient_steps < 0 or learning_starts < 0:
             raise ValueError("gradient_steps and learning_starts must be >= 0")
         if temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
+        for name, coef in (("beta", beta), ("kappa", kappa), ("alpha", alpha)):
+            if not np.isfinite(coef) or coef < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {coef}")
+        self.beta, self.kappa, self.alpha = float(beta), float(kappa), float(alpha)
         self.buffer_size = buffer_size
         self.learning_starts = learning_starts
         self.batch_size = batch_size
@@ -174,12 +191,24 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ hooks
     def _extra_fields(self) -> dict[str, FieldSpec]:
-        """Per-step fields stored with every episode, name -> (shape, dtype)."""
+        """Per-step fields stored with every episode, name -> (shape, dtype).
+
+        The MI of the state acted in and its ``p(token | sender action)`` table are always stored
+        (the MI reward and loss need them, and they are 22 numbers a step).
+        """
+        return {"mi": ((), np.dtype(np.float32)), "mi_table": ((N_ACTIONS, 3), np.dtype(np.float32))}
+
+    def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
+        """Values of :meth:`_extra_fields` that need the envs' states before they step (OBL's
+        fictitious transitions: a finished env resets inside ``env.step``)."""
         return {}
 
     def _step_extras(self, context: StepContext, infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
         """Values of :meth:`_extra_fields` for one vectorised step (after the env stepped)."""
-        return {}
+        return {
+            "mi": np.array([info["mi"] for info in infos]),
+            "mi_table": np.stack([info["mi_table"] for info in infos]),
+        }
 
     def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Behaviour policy: sample each agent's action from softmax(Q / temperature)."""
@@ -187,8 +216,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         return th.multinomial(probs.flatten(0, 1), 1, generator=None).view(-1, len(AGENTS)).cpu().numpy()
 
     def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
-        """The training reward of each stored step (the env's reward here)."""
-        return batch.rewards
+        """The training reward of each stored step: the env's reward plus the MI reward."""
+        return batch.rewards + self.beta * batch.extras["mi"]
 
     def _td_targets(self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor) -> th.Tensor:
         """Double-Q targets ``r_t + gamma * Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``.
@@ -203,9 +232,25 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         next_value = q_target.gather(-1, best).squeeze(-1)
         return self._rewards(batch) + self.gamma * (~batch.dones).float() * next_value
 
-    def _extra_losses(self, batch: EpisodeBatch, agent_index: int, output: CNetOutput) -> dict[str, th.Tensor]:
-        """Losses added to agent ``agent_index``'s TD loss; ``output`` is its online unroll (batch-first)."""
-        return {}
+    def _extra_losses(
+        self, batch: EpisodeBatch, agent_index: int, output: CNetOutput
+    ) -> dict[str, th.Tensor]:
+        """Losses added to agent ``agent_index``'s TD loss; ``output`` is its online unroll (batch-first).
+
+        Here: the sender's MI loss (and entropy bonus), from the stored ``mi_table`` of each state
+        and the sender's current policy at that step.
+        """
+        if agent_index != 0 or (self.kappa == 0 and self.alpha == 0):
+            return {}
+        policy = self.policy.probabilities(output.q_values[:, :-1])
+        losses = {}
+        if self.kappa:
+            mi = mutual_information_torch(batch.extras["mi_table"], policy)
+            losses["mi_loss"] = -self.kappa * masked_mean(mi, batch.mask)
+        if self.alpha:
+            entropy = -(policy * th.log(policy.clamp_min(1e-12))).sum(-1)
+            losses["entropy_loss"] = -self.alpha * masked_mean(entropy, batch.mask)
+        return losses
 
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int) -> None:
@@ -218,7 +263,12 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             loss = th.zeros((), device=self.device)
             for k, agent in enumerate(AGENTS):
                 out = self.policy.q_net[agent](batch.observations[agent].transpose(0, 1))
-                out = CNetOutput(out.q_values.transpose(0, 1), out.message.transpose(0, 1), out.state, out.features.transpose(0, 1))
+                out = CNetOutput(
+                    out.q_values.transpose(0, 1),
+                    out.message.transpose(0, 1),
+                    out.state,
+                    out.features.transpose(0, 1),
+                )
                 q_taken = out.q_values[:, :-1].gather(-1, batch.actions[..., k : k + 1]).squeeze(-1)
                 with th.no_grad():
                     targets = self._td_targets(batch, k, out.q_values.detach())
@@ -252,7 +302,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self._episode_flags = np.zeros(n_envs, dtype=bool)
         obs = self._last_obs
         state_before = reset_states(self._lstm_states, self._last_episode_starts)
-        self.policy.set_training_mode(False)
         with th.no_grad():
             q_values, _, state_after = self.policy.step(obs_as_tensor(obs, self.device), state_before)
         if self.num_timesteps < self.learning_starts:
@@ -260,6 +309,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         else:
             actions = self._select_actions(q_values)
         context = StepContext(obs, state_before, state_after, q_values, actions)
+        extras = self._pre_step_extras(context)
         new_obs, rewards, dones, infos = self.env.step(actions)
         self.num_timesteps += n_envs
         callback.update_locals(locals())
@@ -270,6 +320,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self._episode_flags |= np.array([bool(info.get("message_delivered", False)) for info in infos])
         step = {f"obs/{a}": obs[a] for a in AGENTS}
         step.update(actions=actions, rewards=rewards, terminated=dones & ~truncated)
+        step.update(extras)
         step.update(self._step_extras(context, infos))
         self._collector.add(step)
         finished = np.flatnonzero(dones)
@@ -349,7 +400,12 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.replay_buffer = buffer
 
     @classmethod
-    def load(cls: type[SelfAlgorithm], path: str | pathlib.Path | io.BufferedIOBase, env: GymEnv | None = None, **kwargs) -> SelfAlgorithm:
+    def load(
+        cls: type[SelfAlgorithm],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        **kwargs,
+    ) -> SelfAlgorithm:
         """SB3's ``load`` with clear errors for a corrupt file or one of another algorithm."""
         try:
             model = super().load(path, env=env, **kwargs)

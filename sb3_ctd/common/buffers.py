@@ -45,7 +45,8 @@ class EpisodeCollector:
     def __init__(self, n_envs: int, max_length: int, fields: dict[str, FieldSpec]):
         self.n_envs, self.max_length, self.fields = n_envs, max_length, fields
         self.data = {
-            name: np.zeros((n_envs, max_length + 1, *shape), dtype=dtype) for name, (shape, dtype) in fields.items()
+            name: np.zeros((n_envs, max_length + 1, *shape), dtype=dtype)
+            for name, (shape, dtype) in fields.items()
         }
         self.t = np.zeros(n_envs, dtype=np.int64)
 

@@ -61,6 +61,17 @@ class CNet(nn.Module):
         q_values = self.value(hidden) + advantage - advantage.mean(dim=-1, keepdim=True)
         return CNetOutput(q_values, self.message(hidden).squeeze(-1), new_state, features)
 
+    def states_along(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """LSTM ``(h, c)`` after each step of ``obs`` ``(T, B, d)``, each ``(T, B, hidden)``, from a zero
+        state: the points from which OBL's fictitious continuations branch off (``nn.LSTM`` returns
+        only the last cell state, so this steps through time)."""
+        state, hs, cs = None, [], []
+        for t in range(obs.shape[0]):
+            _, state = self.lstm(obs[t : t + 1], state)
+            hs.append(state[0])
+            cs.append(state[1])
+        return th.cat(hs), th.cat(cs)
+
 
 class MlpLstmPolicy(BasePolicy):
     """C-Net policy for the two PBMaze agents; no parameters are shared between the roles.
@@ -93,7 +104,9 @@ class MlpLstmPolicy(BasePolicy):
             normalize_images=False,
         )
         if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(AGENTS):
-            raise ValueError(f"MlpLstmPolicy needs Dict observations with keys {AGENTS}, got {observation_space}")
+            raise ValueError(
+                f"MlpLstmPolicy needs Dict observations with keys {AGENTS}, got {observation_space}"
+            )
         if not isinstance(action_space, spaces.MultiDiscrete) or len(action_space.nvec) != 2:
             raise ValueError(f"MlpLstmPolicy needs MultiDiscrete([n, n]) joint actions, got {action_space}")
         self.lstm_hidden_size = lstm_hidden_size
@@ -105,7 +118,13 @@ class MlpLstmPolicy(BasePolicy):
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.requires_grad_(False)
         self.q_net_target.train(False)
-        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        # foreach: one fused kernel per step instead of one per tensor (3x cheaper on CPU here)
+        optimizer_kwargs = (
+            {"foreach": True, **self.optimizer_kwargs}
+            if optimizer_class is th.optim.Adam
+            else self.optimizer_kwargs
+        )
+        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **optimizer_kwargs)
 
     def _make_networks(self) -> nn.ModuleDict:
         return nn.ModuleDict(
@@ -225,7 +244,12 @@ class MlpLstmPolicy(BasePolicy):
             q, _, new_state = self.step(obs_tensor, lstm_state, starts)
             q_values = th.stack([q[a] for a in AGENTS], dim=1)  # (n, 2, n_actions)
             probs = self.probabilities(q_values)
-        return probs.cpu().numpy(), q_values.cpu().numpy(), (new_state.h.cpu().numpy(), new_state.c.cpu().numpy()), vectorized
+        return (
+            probs.cpu().numpy(),
+            q_values.cpu().numpy(),
+            (new_state.h.cpu().numpy(), new_state.c.cpu().numpy()),
+            vectorized,
+        )
 
     def _predict(self, observation, deterministic: bool = False) -> th.Tensor:  # pragma: no cover - SB3 hook
         raise NotImplementedError("MlpLstmPolicy is recurrent: use predict(obs, state, episode_start)")

@@ -34,7 +34,10 @@ class IQL(RecurrentMultiAgentAlgorithm):
         temperature: float = 1.0,
         **kwargs: Any,
     ):
-        for name, eps in (("exploration_initial_eps", exploration_initial_eps), ("exploration_final_eps", exploration_final_eps)):
+        for name, eps in (
+            ("exploration_initial_eps", exploration_initial_eps),
+            ("exploration_final_eps", exploration_final_eps),
+        ):
             if not 0.0 <= eps <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {eps}")
         if exploration_decay < 0:

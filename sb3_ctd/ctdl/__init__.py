@@ -1,0 +1,3 @@
+from sb3_ctd.ctdl.ctdl import CTDL
+
+__all__ = ["CTDL"]

@@ -1,0 +1,3 @@
+from sb3_ctd.obl.obl import OBL
+
+__all__ = ["OBL"]
