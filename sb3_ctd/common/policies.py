@@ -221,8 +221,8 @@ class MlpLstmPolicy(BasePolicy):
         if deterministic:
             actions = q_values.argmax(-1)
         else:
-            u = np.random.random_sample(probs.shape[:-1] + (1,))
-            actions = (probs.cumsum(-1) < u).sum(-1).clip(max=probs.shape[-1] - 1)
+            flat = th.as_tensor(probs).flatten(0, -2)
+            actions = th.multinomial(flat, 1).view(probs.shape[:-1]).numpy()
         if not vectorized:
             actions = actions[0]
         return actions, new_state
