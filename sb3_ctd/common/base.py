@@ -22,7 +22,7 @@ import pickle
 import sys
 import time
 import zipfile
-from collections import defaultdict
+from collections import defaultdict, deque
 from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
@@ -185,6 +185,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.policy = self.policy.to(self.device)
         self._collector = None
         self._lstm_states: LSTMStates | None = None
+        self._delivery_window: deque[float] = deque(maxlen=self._stats_window_size)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states", "_episode_flags"]
@@ -312,9 +313,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         extras = self._pre_step_extras(context)
         new_obs, rewards, dones, infos = self.env.step(actions)
         self.num_timesteps += n_envs
-        callback.update_locals(locals())
-        if not callback.on_step():
-            return False, 0
         self._update_info_buffer(infos, dones)
         truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos])
         self._episode_flags |= np.array([bool(info.get("message_delivered", False)) for info in infos])
@@ -332,6 +330,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self._last_obs = new_obs
         self._last_episode_starts = dones
         self._lstm_states = state_after
+        # the callback comes last, so that a stop leaves every finished episode stored
+        callback.update_locals(locals())
+        if not callback.on_step():
+            return False, len(finished)
         return True, len(finished)
 
     def learn(
@@ -352,8 +354,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         )
         if reset_num_timesteps or self._collector is None:
             self._collector = None
-        if not hasattr(self, "_delivery_window") or reset_num_timesteps:
-            self._delivery_window: list[float] = []
+        if reset_num_timesteps:
+            self._delivery_window.clear()
         callback.on_training_start(locals(), globals())
         last_logged = self._episode_num
         while self.num_timesteps < total_timesteps:
@@ -376,9 +378,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         if self.ep_info_buffer:
             self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
             self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
-        window = self._delivery_window[-self._stats_window_size :]
-        if window:
-            self.logger.record("rollout/delivery_rate", float(np.mean(window)))
+        if self._delivery_window:
+            self.logger.record("rollout/delivery_rate", float(np.mean(self._delivery_window)))
         self._record_exploration()
         self.logger.record("time/fps", fps)
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
