@@ -2,7 +2,8 @@
 
 For each sender cell the value is the largest MI reward (bits, uniform ``p(a)``) over the
 receiver's cells, from :func:`sb3_ctd.mi.mi_heatmap`. Walls are drawn in the wall colour, the
-sender's start is outlined green and costly booths purple, as in the paper.
+sender's start is outlined green and costly booths purple, as in the paper. The noise-0.5 booth
+shows the exact 0.45 bits; the paper prints 0.59 there, which no exact drop model gives.
 
 ``python -m sb3_ctd.experiments.heatmap --out outputs/heatmap`` writes ``mi_heatmap.png`` and the
 raw arrays in ``mi_heatmap.json`` (``null`` for walls).
