@@ -1,0 +1,108 @@
+"""``sb3-ctd experiment booths``: MI as a measure of channel capacity on MPBMaze (the paper's bar plots).
+
+MPBMaze has a perfect booth (two steps away), a costly one (one step, cost 0.4 a hint) and a noisy
+one (one step, noise x). For x in 0.1, 0.3 and 0.5, the sender's mean steps per episode on each
+booth under greedy play, for the task reward only, the intermediate reward (IR: rewards every
+live step equally, so the nearer noisy booth wins) and the MI reward (CTDL: a noisier booth carries
+less information, so the perfect booth wins). All three learn with OBL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.experiments import plotting
+from sb3_ctd.experiments.runner import (
+    TrainJob,
+    add_common_arguments,
+    apply_quick,
+    experiment_record,
+    run_jobs,
+    write_json,
+)
+
+ENV_ID = "sb3_ctd/MPBMaze-v0"
+REWARDS = {"task": "obl", "IR": "obl_ir", "MI": "ctdl"}
+NOISES = (0.1, 0.3, 0.5)
+#: The booth visits of a run: the mean over its last evaluations (this fraction of them).
+FINAL_FRACTION = 0.1
+
+
+def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
+    return [
+        TrainJob(
+            label=f"{reward}@{noise}",
+            algo=algo,
+            env_id=ENV_ID,
+            seed=seed,
+            episodes=args.episodes,
+            out=args.out / f"noise_{noise}" / algo / f"seed_{seed}",
+            env_kwargs={"noise": noise},
+            n_envs=args.n_envs,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+        )
+        for noise in args.noises
+        for reward, algo in REWARDS.items()
+        for seed in range(args.seeds)
+    ]
+
+
+def final_visits(job: TrainJob, booths: Sequence[str]) -> np.ndarray:
+    rows = job.eval_rows()
+    if not rows:
+        raise RuntimeError(f"{job.out}: no evaluations")
+    last = rows[-max(1, int(len(rows) * FINAL_FRACTION)) :]
+    return np.array([np.mean([row[f"booth_visits/{b}"] for row in last]) for b in booths])
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(prog="sb3-ctd experiment booths", description=__doc__.split("\n\n")[0])
+    add_common_arguments(parser, episodes=12_000, out="outputs/booths")
+    parser.add_argument(
+        "--noises", nargs="+", type=float, default=list(NOISES), help="noise of the noisy booth"
+    )
+    args = parser.parse_args(argv)
+    apply_quick(args, episodes=200)
+    start = time.perf_counter()
+    jobs = jobs_for(args)
+    run_jobs(jobs, args.workers, args.ray)
+    booths = list(PBMazeConfig.mpbmaze().booth_names)
+    fig, axes = plt.subplots(1, len(args.noises), figsize=(4.2 * len(args.noises), 3.6), squeeze=False)
+    summary: dict[str, dict] = {}
+    for ax, noise in zip(axes[0], args.noises):
+        series = {}
+        for reward in REWARDS:
+            runs = [j for j in jobs if j.label == f"{reward}@{noise}"]
+            visits = np.array([final_visits(j, booths) for j in runs])
+            series[reward] = visits
+            favourite = [booths[int(np.argmax(v))] if v.max() > 0 else None for v in visits]
+            summary[f"{reward}@{noise}"] = {
+                "mean_visits": dict(zip(booths, visits.mean(axis=0).tolist())),
+                "per_seed": {j.seed: dict(zip(booths, v.tolist())) for j, v in zip(runs, visits)},
+                "most_visited_per_seed": favourite,
+            }
+        plotting.plot_bars(ax, booths, series, "steps per episode on the booth")
+        ax.set_title(f"noisy booth: noise {noise}")
+        ax.set_ylim(0, PBMazeConfig.mpbmaze().episode_limit)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
+    figure = plotting.save(fig, args.out / "booths.png")
+    result = {
+        **experiment_record(args, argv, time.perf_counter() - start),
+        "booths": booths,
+        "summary": summary,
+    }
+    write_json(args.out / "booths.json", result)
+    print(f"wrote {figure} and {args.out / 'booths.json'}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

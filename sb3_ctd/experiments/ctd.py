@@ -1,0 +1,179 @@
+"""``sb3-ctd experiment ctd``: cheap talk discovery on SPBMaze (the paper's CTD figure).
+
+Steps for the greedy sender to first reach the functional booth, against training episodes, for
+CTDL and the baselines, with the optimal line. Steps-to-booth alone is fragile here (the booth is
+the corridor's dead end, so an untrained sender whose argmax is RIGHT "reaches" it in 3 steps), so
+the figure and the summary also give the live-channel fraction (both agents on their booths) and
+the sender's hint probability on the live channel.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.experiments import plotting
+from sb3_ctd.experiments.runner import (
+    TrainJob,
+    add_common_arguments,
+    apply_quick,
+    experiment_record,
+    run_jobs,
+    write_json,
+)
+
+ENV_ID = "sb3_ctd/SPBMaze-v0"
+#: label -> registry name. The paper's CTD figure; IQL+MI is the ablation that isolates OBL.
+ALGORITHMS = {
+    "CTDL": "ctdl",
+    "IQL": "iql",
+    "IQL+IR": "iql_ir",
+    "OBL": "obl",
+    "IQL+MI": "iql_mi",
+    "OBL+IR": "obl_ir",
+}
+DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL")
+METRICS = {
+    "steps_to_booth": "steps to the booth",
+    "channel_live_fraction": "live-channel fraction",
+    "hint_probability": "P(hint) on the live channel",
+}
+#: Episode counts at which the summary reads each run (and its final evaluation).
+CHECKPOINTS = (200, 400, 1000)
+
+
+def hint_probability(row: dict[str, float]) -> float:
+    """The sender's probability of HINT-UP + HINT-DOWN on the live channel, averaged over goals."""
+    per_goal = [
+        row.get(f"sender_policy_at_booth/{g}/HINT-UP", np.nan)
+        + row.get(f"sender_policy_at_booth/{g}/HINT-DOWN", np.nan)
+        for g in ("up", "down")
+    ]
+    return float(np.nanmean(per_goal)) if not np.all(np.isnan(per_goal)) else np.nan
+
+
+def metric(row: dict[str, float], name: str) -> float:
+    return hint_probability(row) if name == "hint_probability" else row.get(name, np.nan)
+
+
+def jobs_for(args: argparse.Namespace, labels: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
+    return [
+        TrainJob(
+            label=label,
+            algo=ALGORITHMS[label],
+            env_id=env_id,
+            seed=seed,
+            episodes=args.episodes,
+            out=args.out / ALGORITHMS[label] / f"seed_{seed}",
+            n_envs=args.n_envs,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+        )
+        for label in labels
+        for seed in range(args.seeds)
+    ]
+
+
+def curves(jobs: Sequence[TrainJob]) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array."""
+    rows = [job.eval_rows() for job in jobs]
+    n = min((len(r) for r in rows), default=0)
+    if n == 0:
+        raise RuntimeError("no evaluations were written: is --eval-freq larger than --episodes?")
+    x = np.array([row["episodes"] for row in rows[0][:n]])
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for label in dict.fromkeys(job.label for job in jobs):
+        runs = [r[:n] for job, r in zip(jobs, rows) if job.label == label]
+        out[label] = {m: np.array([[metric(row, m) for row in run] for run in runs]) for m in METRICS}
+    return x, out
+
+
+def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:
+    """Per label: each seed's metrics at the checkpoints and at the end, and the discovery counts."""
+    summary: dict[str, dict] = {}
+    for label in dict.fromkeys(job.label for job in jobs):
+        seeds = {}
+        for job in (j for j in jobs if j.label == label):
+            rows = job.eval_rows()
+            if not rows:
+                continue
+            points = {f"at_{c}": next((r for r in rows if r["episodes"] >= c), None) for c in CHECKPOINTS}
+            points["final"] = rows[-1]
+            seeds[job.seed] = {
+                name: None
+                if row is None
+                else {"episodes": row["episodes"], **{m: metric(row, m) for m in METRICS}}
+                for name, row in points.items()
+            }
+        discovered = {
+            name: sum(
+                1
+                for s in seeds.values()
+                if s[name]
+                and s[name]["steps_to_booth"] == optimal
+                and s[name]["channel_live_fraction"] >= 0.8
+            )
+            for name in [*(f"at_{c}" for c in CHECKPOINTS), "final"]
+        }
+        quiet = sum(1 for s in seeds.values() if s["final"]["channel_live_fraction"] <= 0.1)
+        summary[label] = {"seeds": seeds, "discovered": discovered, "live_fraction_at_most_0.1_final": quiet}
+    return summary
+
+
+def plot(x: np.ndarray, data: dict[str, dict[str, np.ndarray]], optimal: int, path: Path) -> Path:
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.8))
+    for ax, (name, ylabel) in zip(axes, METRICS.items()):
+        hline = optimal if name == "steps_to_booth" else None
+        plotting.plot_curves(ax, x, {label: d[name] for label, d in data.items()}, ylabel, hline, "optimal")
+    axes[0].set_ylim(0, None)
+    axes[1].set_ylim(-0.02, 1.02)
+    axes[2].set_ylim(-0.02, 1.02)
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Cheap talk discovery on SPBMaze (greedy evaluation; mean and standard error over seeds)")
+    return plotting.save(fig, path)
+
+
+def build_parser(prog: str = "sb3-ctd experiment ctd") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    add_common_arguments(parser, episodes=12_000, out="outputs/ctd")
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=list(DEFAULT_ALGORITHMS),
+        choices=list(ALGORITHMS),
+        help="curves to draw",
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    args = build_parser().parse_args(argv)
+    apply_quick(args, episodes=200)
+    start = time.perf_counter()
+    jobs = jobs_for(args, args.algos)
+    run_jobs(jobs, args.workers, args.ray)
+    optimal = PBMazeConfig.spbmaze().optimal_steps_to_booth
+    x, data = curves(jobs)
+    figure = plot(x, data, optimal, args.out / "ctd.png")
+    result = {
+        **experiment_record(args, argv, time.perf_counter() - start),
+        "optimal_steps_to_booth": optimal,
+        "summary": summarize(jobs, optimal),
+        "curves": {
+            "episodes": x.tolist(),
+            **{lab: {m: v.tolist() for m, v in d.items()} for lab, d in data.items()},
+        },
+    }
+    write_json(args.out / "ctd.json", result)
+    print(f"wrote {figure} and {args.out / 'ctd.json'}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

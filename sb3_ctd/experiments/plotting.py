@@ -1,0 +1,85 @@
+"""Figures in the paper's style: mean over seeds with standard-error bands or error bars."""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+#: One colour per algorithm label, stable across figures.
+COLOURS = {
+    "CTDL": "#d62728",
+    "IQL": "#1f77b4",
+    "IQL+IR": "#2ca02c",
+    "IQL+MI": "#ff7f0e",
+    "OBL": "#9467bd",
+    "OBL+IR": "#8c564b",
+    "task": "#7f7f7f",
+    "IR": "#2ca02c",
+    "MI": "#d62728",
+}
+
+
+def mean_se(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard error over ``axis``, ignoring NaN (a seed with no value at a point)."""
+    values = np.asarray(values, dtype=float)
+    count = np.sum(~np.isnan(values), axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns: a metric nobody reached
+        mean = np.nanmean(values, axis=axis) if values.size else values
+        std = np.nanstd(values, axis=axis, ddof=1) if values.shape[axis] > 1 else np.zeros_like(mean)
+        se = np.where(count > 1, std / np.sqrt(np.maximum(count, 1)), 0.0)
+    return mean, se
+
+
+def plot_curves(
+    ax: plt.Axes,
+    x: np.ndarray,
+    curves: Mapping[str, np.ndarray],
+    ylabel: str,
+    hline: float | None = None,
+    hline_label: str = "",
+) -> None:
+    """One mean curve per label with its standard-error band; ``curves[label]`` is ``(seeds, len(x))``."""
+    for label, values in curves.items():
+        mean, se = mean_se(values)
+        colour = COLOURS.get(label)
+        ax.plot(x[: len(mean)], mean, label=label, color=colour, lw=1.5)
+        ax.fill_between(x[: len(mean)], mean - se, mean + se, color=colour, alpha=0.2, lw=0)
+    if hline is not None:
+        ax.axhline(hline, color="grey", lw=1.5, ls="-", alpha=0.7, label=hline_label or None)
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+
+
+def plot_bars(
+    ax: plt.Axes,
+    groups: Sequence[str],
+    series: Mapping[str, np.ndarray],
+    ylabel: str,
+) -> None:
+    """Grouped bars: ``series[label]`` is ``(seeds, len(groups))``; bar = mean, error bar = s.e."""
+    width = 0.8 / max(len(series), 1)
+    positions = np.arange(len(groups))
+    for i, (label, values) in enumerate(series.items()):
+        mean, se = mean_se(values)
+        offset = (i - (len(series) - 1) / 2) * width
+        ax.bar(positions + offset, mean, width, yerr=se, capsize=2, label=label, color=COLOURS.get(label))
+    ax.set_xticks(positions)
+    ax.set_xticklabels(groups, rotation=0)
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+
+
+def save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    plt.close(fig)
+    return path
