@@ -63,13 +63,14 @@ def metric(row: dict[str, float], name: str) -> float:
 
 
 def jobs_for(args: argparse.Namespace, labels: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
+    baseline_episodes = getattr(args, "baseline_episodes", None) or args.episodes
     return [
         TrainJob(
             label=label,
             algo=ALGORITHMS[label],
             env_id=env_id,
             seed=seed,
-            episodes=args.episodes,
+            episodes=args.episodes if label == "CTDL" else baseline_episodes,
             out=args.out / ALGORITHMS[label] / f"seed_{seed}",
             n_envs=args.n_envs,
             eval_freq=args.eval_freq,
@@ -81,16 +82,18 @@ def jobs_for(args: argparse.Namespace, labels: Sequence[str], env_id: str = ENV_
 
 
 def curves(jobs: Sequence[TrainJob]) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
-    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array."""
+    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array (each label
+    as long as its shortest seed; labels may have different budgets)."""
     rows = [job.eval_rows() for job in jobs]
-    n = min((len(r) for r in rows), default=0)
-    if n == 0:
+    if min((len(r) for r in rows), default=0) == 0:
         raise RuntimeError("no evaluations were written: is --eval-freq larger than --episodes?")
-    x = np.array([row["episodes"] for row in rows[0][:n]])
+    longest = max(rows, key=len)
+    x = np.array([row["episodes"] for row in longest])
     out: dict[str, dict[str, np.ndarray]] = {}
     for label in dict.fromkeys(job.label for job in jobs):
-        runs = [r[:n] for job, r in zip(jobs, rows) if job.label == label]
-        out[label] = {m: np.array([[metric(row, m) for row in run] for run in runs]) for m in METRICS}
+        runs = [r for job, r in zip(jobs, rows) if job.label == label]
+        n = min(len(r) for r in runs)
+        out[label] = {m: np.array([[metric(row, m) for row in run[:n]] for run in runs]) for m in METRICS}
     return x, out
 
 
@@ -149,12 +152,20 @@ def build_parser(prog: str = "sb3-ctd experiment ctd") -> argparse.ArgumentParse
         choices=list(ALGORITHMS),
         help="curves to draw",
     )
+    parser.add_argument(
+        "--baseline-episodes",
+        type=int,
+        default=None,
+        help="episodes of every algorithm but CTDL (default: --episodes): a cheaper no-discovery check",
+    )
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     apply_quick(args, episodes=200)
+    if args.quick and args.baseline_episodes:
+        args.baseline_episodes = min(args.baseline_episodes, args.episodes)
     start = time.perf_counter()
     jobs = jobs_for(args, args.algos)
     run_jobs(jobs, args.workers, args.ray)
@@ -163,6 +174,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     figure = plot(x, data, optimal, args.out / "ctd.png")
     result = {
         **experiment_record(args, argv, time.perf_counter() - start),
+        "baseline_episodes": args.baseline_episodes or args.episodes,
         "optimal_steps_to_booth": optimal,
         "summary": summarize(jobs, optimal),
         "curves": {
