@@ -1,0 +1,91 @@
+"""Each experiment command end to end with --quick on a tiny budget: data, summary and figure."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sb3_ctd.cli import main
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import Maze
+from sb3_ctd.experiments.policy_at_booth import probe_sender_policy, shortest_path
+
+TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
+
+
+def _png(path):
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_ctd_experiment(tmp_path):
+    out = tmp_path / "ctd"
+    assert main(["experiment", "ctd", *TINY, "--algos", "CTDL", "IQL", "--out", str(out)]) == 0
+    _png(out / "ctd.png")
+    result = json.loads((out / "ctd.json").read_text())
+    assert result["optimal_steps_to_booth"] == 3
+    assert result["seeds"] == [0]
+    assert set(result["summary"]) == {"CTDL", "IQL"}
+    final = result["summary"]["CTDL"]["seeds"]["0"]["final"]
+    assert 16 - 3 <= final["episodes"] <= 16 + 2  # the last evaluation (every 3 episodes in --quick)
+    assert 0 <= final["steps_to_booth"] <= 20
+    curves = result["curves"]
+    assert len(curves["CTDL"]["steps_to_booth"][0]) == len(curves["episodes"])
+    for run in ("ctdl", "iql"):
+        rows = (out / run / "seed_0" / "eval.csv").read_text().splitlines()
+        assert len(rows) >= 2  # header + evaluations every few episodes
+        assert (out / run / "seed_0" / "model.zip").exists()
+
+
+def test_policy_at_booth_experiment_reuses_runs(tmp_path):
+    out = tmp_path / "ctd"
+    args = ["experiment", "policy-at-booth", *TINY, "--algos", "CTDL", "OBL+IR", "--out", str(out)]
+    assert main(args) == 0
+    first = (out / "ctdl" / "seed_0" / "model.zip").stat().st_mtime
+    assert main(args) == 0  # finished runs are not retrained
+    assert (out / "ctdl" / "seed_0" / "model.zip").stat().st_mtime == first
+    _png(out / "policy_at_booth.png")
+    summary = json.loads((out / "policy_at_booth.json").read_text())["summary"]
+    for label in ("CTDL", "OBL+IR"):
+        assert sum(summary[label]["mean"]) == pytest.approx(1.0, abs=1e-5)
+        assert set(summary[label]["per_seed"]["0"]) == {"up", "down"}
+
+
+def test_booths_experiment(tmp_path):
+    out = tmp_path / "booths"
+    assert main(["experiment", "booths", *TINY, "--noises", "0.5", "--out", str(out)]) == 0
+    _png(out / "booths.png")
+    result = json.loads((out / "booths.json").read_text())
+    assert result["booths"] == ["perfect", "costly", "noisy"]
+    for reward in ("task", "IR", "MI"):
+        visits = result["summary"][f"{reward}@0.5"]["mean_visits"]
+        assert all(0 <= v <= 20 for v in visits.values())
+        assert sum(visits.values()) <= 20
+
+
+def test_shortest_paths_to_the_booths():
+    maze = Maze.from_config(PBMazeConfig.spbmaze())
+    assert shortest_path(maze.sender_next, maze.sender_start, {maze.sender_cell(7, 1)}) == [1, 1, 1]
+    assert shortest_path(maze.receiver_next, maze.receiver_start, {maze.receiver_booth}) == [0, 0]
+    mpb = Maze.from_config(PBMazeConfig.mpbmaze())
+    assert shortest_path(mpb.sender_next, mpb.sender_start, {mpb.sender_cell(1, 1)}) == [0, 0]
+    assert shortest_path(mpb.sender_next, mpb.sender_start, {mpb.sender_cell(3, 0)}) == [2]
+
+
+class _UniformSender:
+    """A stand-in model whose policy is uniform for the sender and greedy-irrelevant for the receiver."""
+
+    class policy:  # noqa: N801 - mimics model.policy
+        @staticmethod
+        def action_probabilities(obs, state, start):
+            n = obs["sender"].shape[0]
+            probs = np.zeros((n, 2, 7))
+            probs[:, 0] = np.arange(1, 8) / 28  # distinct, so averaging is visible
+            probs[:, 1] = 1 / 7
+            return probs, state
+
+
+def test_probe_reads_the_policy_at_the_first_live_state():
+    probs = probe_sender_policy(_UniformSender(), PBMazeConfig.spbmaze(), n_episodes=10)
+    assert set(probs) == {"up", "down"}
+    for values in probs.values():
+        assert values == pytest.approx((np.arange(1, 8) / 28).tolist())
