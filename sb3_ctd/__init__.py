@@ -5,6 +5,9 @@ Importing the package registers ``sb3_ctd/SPBMaze-v0``, ``sb3_ctd/MPBMaze-v0`` a
 
 import gymnasium as gym
 
+from sb3_ctd.common.callbacks import CTDEvalCallback
+from sb3_ctd.common.evaluation import evaluate
+from sb3_ctd.ctdl import CTDL
 from sb3_ctd.envs import (
     Booth,
     JointActionWrapper,
@@ -15,7 +18,9 @@ from sb3_ctd.envs import (
     PBMazeParallelEnv,
     SingleAgentView,
 )
+from sb3_ctd.iql import IQL
 from sb3_ctd.mi import mi_heatmap, mutual_information
+from sb3_ctd.obl import OBL
 
 __version__ = "0.1.0"
 
@@ -35,14 +40,19 @@ _register()
 
 __all__ = [
     "Booth",
+    "CTDEvalCallback",
+    "CTDL",
+    "IQL",
     "JointActionWrapper",
     "MIRewardWrapper",
     "Maze",
+    "OBL",
     "PBMazeConfig",
     "PBMazeEnv",
     "PBMazeParallelEnv",
     "SingleAgentView",
     "__version__",
+    "evaluate",
     "mi_heatmap",
     "mutual_information",
 ]

@@ -1,0 +1,169 @@
+"""SB3 callbacks that act every N finished *episodes*, the paper's unit of training time.
+
+The paper evaluates every 20 episodes; SB3's ``EvalCallback`` and ``CheckpointCallback`` count
+calls (env steps of the VecEnv), which drift against episodes as episode lengths change.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_ctd.common.evaluation import evaluate, flatten_metrics
+
+
+class EpisodeCallback(BaseCallback):
+    """Counts finished training episodes (``dones`` of each step) and calls :meth:`_on_episodes`
+    whenever the count crosses a multiple of ``freq`` (0 never).
+
+    ``n_episodes`` and ``wall_time_offset`` may be set before training to continue the counts of
+    an interrupted run.
+    """
+
+    def __init__(self, freq: int, verbose: int = 0):
+        super().__init__(verbose)
+        if freq < 0:
+            raise ValueError(f"the frequency must be >= 0 episodes, got {freq}")
+        self.freq = freq
+        self.n_episodes = 0
+        self.wall_time_offset = 0.0
+        self._start = 0.0
+
+    @property
+    def wall_time(self) -> float:
+        """Seconds of training so far, including ``wall_time_offset``."""
+        return self.wall_time_offset + time.perf_counter() - self._start
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        before = self.n_episodes
+        self.n_episodes += int(np.sum(self.locals["dones"]))
+        if self.freq and self.n_episodes // self.freq > before // self.freq:
+            return self._on_episodes()
+        return True
+
+    def _on_episodes(self) -> bool:
+        """Called every ``freq`` episodes; return False to stop training."""
+        raise NotImplementedError
+
+
+class CTDEvalCallback(EpisodeCallback):
+    """Evaluates the model every ``eval_freq`` finished training episodes with
+    :func:`~sb3_ctd.common.evaluation.evaluate`.
+
+    Every metric goes to the SB3 logger under ``eval/`` (nested ones flattened:
+    ``eval/booth_visits/<name>``, ``eval/sender_policy_at_booth/<goal>/<action>``), and one row per
+    evaluation is appended to ``log_path`` (CSV): ``episodes``, ``timesteps``, ``wall_time_s``,
+    ``train_return_mean`` (the running training return, over ``model.ep_info_buffer``) and the
+    flattened metrics. The eval env is re-seeded with ``seed`` at every evaluation, so that
+    successive evaluations compare the policy on the same goals.
+
+    :param eval_env: a PBMaze env or a VecEnv of them (a VecEnv batches the evaluation).
+    :param eval_freq: evaluate every this many training episodes (the paper: 20).
+    """
+
+    def __init__(
+        self,
+        eval_env: gym.Env | VecEnv,
+        eval_freq: int = 20,
+        n_eval_episodes: int = 20,
+        log_path: str | os.PathLike | None = None,
+        deterministic: bool = True,
+        seed: int | None = 0,
+        verbose: int = 0,
+    ):
+        super().__init__(eval_freq, verbose)
+        self.eval_env = eval_env
+        self.n_eval_episodes = n_eval_episodes
+        self.log_path = Path(log_path) if log_path is not None else None
+        self.deterministic = deterministic
+        self.seed = seed
+        self.last_metrics: dict[str, Any] | None = None
+
+    def _on_episodes(self) -> bool:
+        metrics = evaluate(self.model, self.eval_env, self.n_eval_episodes, self.deterministic, self.seed)
+        self.last_metrics = metrics
+        flat = flatten_metrics(metrics)
+        for key, value in flat.items():
+            if value is not None:
+                self.logger.record(f"eval/{key}", value)
+        self.logger.record("time/episodes", self.n_episodes, exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(self.num_timesteps)
+        if self.log_path is not None:
+            train_return = safe_mean([ep["r"] for ep in self.model.ep_info_buffer])
+            row = {
+                "episodes": self.n_episodes,
+                "timesteps": self.num_timesteps,
+                "wall_time_s": round(self.wall_time, 3),
+                "train_return_mean": train_return,
+                **flat,
+            }
+            _append_csv_row(self.log_path, row)
+        if self.verbose >= 1:
+            print(
+                f"Eval at {self.n_episodes} episodes: return {metrics['mean_return']:.3f}, "
+                f"steps to booth {metrics['steps_to_booth']:.2f}, "
+                f"channel live {metrics['channel_live_fraction']:.2f}"
+            )
+        return True
+
+
+def _append_csv_row(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists() or path.stat().st_size == 0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+class EpisodeCheckpointCallback(EpisodeCallback):
+    """Saves a resumable checkpoint every ``checkpoint_freq`` finished episodes into ``save_path``:
+    ``model.zip``, ``replay.pkl`` (``save_replay_buffer``) and ``state.json`` (episodes, timesteps,
+    wall time), each replaced atomically, ``state.json`` last, so that a crash mid-save leaves the
+    previous checkpoint readable.
+
+    Episodes still running at a checkpoint are not in it: a resumed run starts them afresh.
+    """
+
+    def __init__(self, save_path: str | os.PathLike, checkpoint_freq: int, verbose: int = 0):
+        super().__init__(checkpoint_freq, verbose)
+        self.save_path = Path(save_path)
+
+    def _on_episodes(self) -> bool:
+        self.save_path.mkdir(parents=True, exist_ok=True)
+        model_path, replay_path = self.save_path / "model.zip", self.save_path / "replay.pkl"
+        tmp_model, tmp_replay = self.save_path / "tmp-model.zip", self.save_path / "tmp-replay.pkl"
+        self.model.save(tmp_model)
+        self.model.save_replay_buffer(tmp_replay)
+        os.replace(tmp_model, model_path)
+        os.replace(tmp_replay, replay_path)
+        state = {
+            "episodes": self.n_episodes,
+            "timesteps": self.num_timesteps,
+            "wall_time_s": round(self.wall_time, 3),
+        }
+        write_json_atomic(self.save_path / "state.json", state)
+        if self.verbose >= 1:
+            print(f"Checkpoint at {self.n_episodes} episodes in {self.save_path}")
+        return True
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f"tmp-{path.name}")
+    tmp.write_text(json.dumps(data, indent=1, default=str))
+    os.replace(tmp, path)

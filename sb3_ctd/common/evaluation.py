@@ -1,0 +1,189 @@
+"""Evaluation of PBMaze policies: the paper's discovery metrics next to the return.
+
+The paper judges cheap talk discovery by where the greedy sender goes (steps to its first
+functional booth, steps spent on each booth) and what it does there (its action distribution on a
+live channel), not only by the return, which stays at random guessing until the channel is used.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.utils import check_for_correct_spaces
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, N_ACTIONS
+
+
+class RecurrentPredictor(Protocol):
+    """What :func:`evaluate` drives: SB3's recurrent ``predict`` on batched joint observations.
+
+    ``predict`` gets the VecEnv's observation (agent -> ``(n_envs, obs_dim)``), the state it
+    returned last time (None at first) and the envs whose episode starts now; it returns joint
+    actions ``(n_envs, 2)`` and the next state. An optional ``action_probabilities(obs, state,
+    episode_start) -> (probs (n_envs, 2, 7), state)`` gives the policy's distribution.
+    """
+
+    def predict(
+        self,
+        observation: dict[str, np.ndarray],
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+@dataclass
+class _Episode:
+    """Running statistics of one episode; ``observe`` sees the info of each post-step state."""
+
+    first_booth: int | None  # actions before the sender first stood on a functional booth
+    length: int = 0
+    ret: float = 0.0
+    live: int = 0
+    delivered: bool = False
+    visits: Counter = field(default_factory=Counter)
+
+    @classmethod
+    def start(cls, info: dict[str, Any]) -> _Episode:
+        return cls(first_booth=0 if info["booth"] is not None else None)
+
+    def observe(self, reward: float, info: dict[str, Any]) -> None:
+        self.length += 1
+        self.ret += reward
+        if info["booth"] is not None:
+            self.visits[info["booth"]] += 1
+            if self.first_booth is None:
+                self.first_booth = self.length
+        self.live += bool(info["channel_live"])
+        self.delivered |= bool(info["message_delivered"])
+
+
+def maze_config(env: VecEnv) -> PBMazeConfig:
+    """The PBMaze config under a (wrapped) VecEnv, or a ValueError saying what is needed."""
+    try:
+        config = env.get_attr("config", indices=0)[0]
+    except AttributeError:
+        config = None
+    if not isinstance(config, PBMazeConfig):
+        raise ValueError("evaluation needs a PBMaze environment (an env with a PBMazeConfig `config`)")
+    return config
+
+
+def evaluate(
+    model: BaseAlgorithm | RecurrentPredictor,
+    env: gym.Env | VecEnv,
+    n_eval_episodes: int = 100,
+    deterministic: bool = True,
+    seed: int | None = 0,
+) -> dict[str, Any]:
+    """Run ``model``'s recurrent policy for ``n_eval_episodes`` episodes and return the metrics.
+
+    :param model: an sb3-ctd algorithm, or any object with the recurrent ``predict`` of
+        :class:`RecurrentPredictor` (scripted policies for tests and baselines).
+    :param env: a PBMaze env (possibly wrapped) or a VecEnv of them; a VecEnv is stepped in
+        lockstep with one batched ``predict`` per step, each env playing its share of the episodes.
+    :param deterministic: greedy actions (the paper's evaluation) or sampled ones.
+    :param seed: the env is seeded with it first (None: continue its generators), so that every
+        evaluation of a run sees the same goals.
+    :return: ``mean_return``, ``std_return``, ``mean_length``, ``steps_to_booth`` (actions before the
+        sender first stands on a functional booth, 0 if it starts on one, the episode limit if it
+        never does), ``optimal_steps_to_booth``, ``booth_visits`` (booth name -> post-step states
+        per episode with the sender on it), ``channel_live_fraction`` (per episode, of post-step
+        states), ``sender_policy_at_booth`` (goal -> the sender's 7 action probabilities averaged
+        over the states acted in with the channel live, None for a goal never live; without
+        ``action_probabilities`` the frequencies of the actions it took there),
+        ``delivery_fraction`` (episodes with a delivered message) and ``n_episodes``.
+    """
+    if n_eval_episodes < 1:
+        raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
+    vec_env = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
+    config = maze_config(vec_env)
+    if isinstance(model, BaseAlgorithm):
+        check_for_correct_spaces(vec_env, model.observation_space, model.action_space)
+        action_probabilities = model.policy.action_probabilities
+    else:
+        action_probabilities = getattr(model, "action_probabilities", None)
+
+    n_envs = vec_env.num_envs
+    # each env plays a fixed share, so that short episodes are not over-represented (as SB3 does)
+    targets = np.array([(n_eval_episodes + i) // n_envs for i in range(n_envs)])
+    counts = np.zeros(n_envs, dtype=int)
+    if seed is not None:
+        vec_env.seed(seed)
+    observation = vec_env.reset()
+    infos = list(vec_env.reset_infos)  # describe the states about to be acted in
+    running = [_Episode.start(info) for info in infos]
+    finished: list[_Episode] = []
+    policy_sum = {goal: np.zeros(N_ACTIONS) for goal in GOAL_NAMES}
+    policy_count = dict.fromkeys(GOAL_NAMES, 0)
+    state, episode_start = None, np.ones(n_envs, dtype=bool)
+    while (counts < targets).any():
+        live = [i for i in range(n_envs) if counts[i] < targets[i] and infos[i]["channel_live"]]
+        if live and action_probabilities is not None:
+            probs, _ = action_probabilities(observation, state, episode_start)
+            sender_probs = np.asarray(probs)[:, 0]
+        actions, state = model.predict(
+            observation, state=state, episode_start=episode_start, deterministic=deterministic
+        )
+        if live and action_probabilities is None:
+            sender_probs = np.eye(N_ACTIONS)[np.asarray(actions)[:, 0]]
+        for i in live:
+            policy_sum[infos[i]["goal"]] += sender_probs[i]
+            policy_count[infos[i]["goal"]] += 1
+        observation, rewards, dones, step_infos = vec_env.step(actions)
+        for i in range(n_envs):
+            infos[i] = step_infos[i]
+            if counts[i] >= targets[i]:
+                continue
+            running[i].observe(float(rewards[i]), step_infos[i])
+            if dones[i]:
+                finished.append(running[i])
+                counts[i] += 1
+                infos[i] = vec_env.reset_infos[i]
+                running[i] = _Episode.start(infos[i])
+        episode_start = dones
+
+    returns = np.array([e.ret for e in finished])
+    limit = config.episode_limit
+    return {
+        "mean_return": float(returns.mean()),
+        "std_return": float(returns.std()),
+        "mean_length": float(np.mean([e.length for e in finished])),
+        "steps_to_booth": float(
+            np.mean([limit if e.first_booth is None else e.first_booth for e in finished])
+        ),
+        "optimal_steps_to_booth": config.optimal_steps_to_booth,
+        "booth_visits": {
+            name: float(np.mean([e.visits[name] for e in finished])) for name in config.booth_names
+        },
+        "channel_live_fraction": float(np.mean([e.live / e.length for e in finished])),
+        "sender_policy_at_booth": {
+            goal: (policy_sum[goal] / policy_count[goal]).tolist() if policy_count[goal] else None
+            for goal in GOAL_NAMES
+        },
+        "delivery_fraction": float(np.mean([e.delivered for e in finished])),
+        "n_episodes": len(finished),
+    }
+
+
+def flatten_metrics(metrics: dict[str, Any]) -> dict[str, float | None]:
+    """One scalar per key (``booth_visits/<name>``, ``sender_policy_at_booth/<goal>/<action>``),
+    with the same keys whether or not a goal was live, so that CSV columns stay fixed."""
+    flat: dict[str, float | None] = {}
+    for key, value in metrics.items():
+        if key == "sender_policy_at_booth":
+            for goal, probs in value.items():
+                for name, p in zip(ACTION_NAMES, probs or [None] * N_ACTIONS):
+                    flat[f"{key}/{goal}/{name}"] = p
+        elif isinstance(value, dict):
+            flat.update({f"{key}/{name}": v for name, v in value.items()})
+        else:
+            flat[key] = value
+    return flat
