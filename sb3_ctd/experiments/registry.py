@@ -1,0 +1,192 @@
+"""The algorithm registry: the names the command line and the experiments know.
+
+An entry is a class, the hyper-parameters that distinguish it from the class defaults, and the
+env overrides that define it: the paper's IQL + IR is IQL on a maze with
+``use_intermediate_reward=True``, so ``iql_ir`` changes the env, not the learner. New learners
+(QMIX, MAA2C, SI, DIAL, CTDUL) join with :func:`register_algorithm`.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecEnv
+
+import sb3_ctd  # noqa: F401  (registers the environments)
+from sb3_ctd.common.evaluation import maze_config
+from sb3_ctd.ctdl import CTDL
+from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.iql import IQL
+from sb3_ctd.obl import OBL
+
+_ENV_NAMESPACE = "sb3_ctd/"
+
+
+@dataclass(frozen=True)
+class AlgorithmSpec:
+    """One registry entry.
+
+    :param cls: the algorithm class.
+    :param kwargs: hyper-parameters passed to ``cls`` on top of its defaults.
+    :param env_overrides: PBMaze config fields the algorithm's training env must have.
+    :param description: one line for ``sb3-ctd train --help``.
+    :param policy: the policy name passed to ``cls``.
+    """
+
+    cls: type[BaseAlgorithm]
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+    env_overrides: Mapping[str, Any] = field(default_factory=dict)
+    description: str = ""
+    policy: str = "MlpLstmPolicy"
+
+
+ALGORITHMS: dict[str, AlgorithmSpec] = {}
+
+
+def register_algorithm(name: str, spec: AlgorithmSpec) -> None:
+    if name in ALGORITHMS:
+        raise ValueError(f"algorithm {name!r} is already registered")
+    ALGORITHMS[name] = spec
+
+
+register_algorithm("iql", AlgorithmSpec(IQL, description="independent recurrent Q-learning"))
+register_algorithm(
+    "iql_ir",
+    AlgorithmSpec(
+        IQL,
+        env_overrides={"use_intermediate_reward": True},
+        description="IQL + intermediate reward on every live-channel step",
+    ),
+)
+register_algorithm(
+    "iql_mi",
+    AlgorithmSpec(IQL, kwargs={"beta": 2.0, "kappa": 1.0}, description="IQL + MI reward and MI loss"),
+)
+register_algorithm("obl", AlgorithmSpec(OBL, description="off-belief learning, exact pi_0 belief"))
+register_algorithm(
+    "obl_ir",
+    AlgorithmSpec(
+        OBL, env_overrides={"use_intermediate_reward": True}, description="OBL + intermediate reward"
+    ),
+)
+register_algorithm("ctdl", AlgorithmSpec(CTDL, description="cheap talk discovery learning (OBL + MI)"))
+
+
+def get_algorithm(name: str) -> AlgorithmSpec:
+    try:
+        return ALGORITHMS[name]
+    except KeyError:
+        raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(ALGORITHMS)}") from None
+
+
+def algorithm_class(class_name: str) -> type[BaseAlgorithm]:
+    """The registered class called ``class_name`` (what a saved model records as ``_algorithm``)."""
+    for spec in ALGORITHMS.values():
+        if spec.cls.__name__ == class_name:
+            return spec.cls
+    raise ValueError(f"no registered algorithm class {class_name!r}")
+
+
+def resolve_env_id(env_id: str) -> str:
+    """``env_id`` if registered, else the sb3-ctd env of that name (``SPBMaze-v0``)."""
+    if env_id in gym.registry:
+        return env_id
+    if _ENV_NAMESPACE + env_id in gym.registry:
+        return _ENV_NAMESPACE + env_id
+    ours = ", ".join(name for name in gym.registry if name.startswith(_ENV_NAMESPACE))
+    raise ValueError(f"unknown env id {env_id!r}; sb3-ctd's envs are: {ours}")
+
+
+def env_kwargs_for(env_kwargs: Mapping[str, Any] | None, algo: str | None) -> dict[str, Any]:
+    """``env_kwargs`` with the algorithm's env overrides applied (a ``config`` dict, e.g. from the
+    command line, becomes a :class:`PBMazeConfig`); a kwarg that contradicts an override is an
+    error, not silently lost."""
+    kwargs = dict(env_kwargs or {})
+    overrides = dict(get_algorithm(algo).env_overrides) if algo else {}
+    for key, value in overrides.items():
+        if key in kwargs and kwargs[key] != value:
+            raise ValueError(f"{algo} trains with {key}={value!r}; the env kwargs ask for {kwargs[key]!r}")
+    if isinstance(kwargs.get("config"), Mapping):  # fields not given keep PBMazeConfig's defaults
+        kwargs["config"] = PBMazeConfig.from_dict({**PBMazeConfig().to_dict(), **kwargs["config"]})
+    if isinstance(kwargs.get("config"), PBMazeConfig):
+        kwargs["config"] = kwargs["config"].replace(**overrides)
+    else:
+        kwargs.update(overrides)
+    return kwargs
+
+
+def make_env(
+    env_id: str,
+    n_envs: int = 1,
+    seed: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    algo: str | None = None,
+) -> VecEnv:
+    """A ``DummyVecEnv`` of ``n_envs`` monitored envs (SB3's ``make_vec_env``), with the env
+    overrides of ``algo`` (None: the task as given, e.g. for evaluation)."""
+    env_id = resolve_env_id(env_id)
+    kwargs = env_kwargs_for(env_kwargs, algo)
+    try:
+        return make_vec_env(env_id, n_envs=n_envs, seed=seed, env_kwargs=kwargs)
+    except (TypeError, gym.error.Error) as error:
+        raise ValueError(f"cannot make {env_id} with {kwargs}: {error}") from error
+
+
+def make_model(name: str, env: VecEnv | gym.Env, seed: int | None = None, **overrides: Any) -> BaseAlgorithm:
+    """The registered algorithm ``name`` on ``env``; ``overrides`` replace its hyper-parameters.
+
+    The env must carry the algorithm's env overrides (build it with ``make_env(..., algo=name)``):
+    ``iql_ir`` on a maze without the intermediate reward would silently be plain IQL.
+    """
+    spec = get_algorithm(name)
+    vec_env = env if isinstance(env, VecEnv) else None
+    config = maze_config(vec_env) if vec_env is not None else getattr(env.unwrapped, "config", None)
+    for key, value in spec.env_overrides.items():
+        if getattr(config, key, None) != value:
+            raise ValueError(f"{name} needs an env with {key}={value!r}: use make_env(..., algo={name!r})")
+    try:
+        return spec.cls(spec.policy, env, seed=seed, **{**spec.kwargs, **overrides})
+    except TypeError as error:
+        raise ValueError(f"{name}: bad hyper-parameters {overrides}: {error}") from error
+
+
+def hyperparameters(model: BaseAlgorithm) -> dict[str, Any]:
+    """Every constructor argument of ``model``'s class chain that the model keeps as an attribute
+    (what a result file must record to rerun the model)."""
+    skip = {"self", "policy", "env", "verbose", "device", "tensorboard_log", "_init_setup_model"}
+    names: list[str] = []
+    for cls in type(model).__mro__:
+        if "__init__" in vars(cls) and issubclass(cls, BaseAlgorithm) and cls is not BaseAlgorithm:
+            params = inspect.signature(vars(cls)["__init__"]).parameters.values()
+            names += [p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in skip]
+    values = {name: getattr(model, name) for name in dict.fromkeys(names) if hasattr(model, name)}
+    values["policy"] = type(model.policy).__name__
+    return values
+
+
+def load_model(path: str | Path, env: VecEnv | gym.Env | None = None) -> BaseAlgorithm:
+    """Load a saved sb3-ctd model with the class it was saved from (``_algorithm`` in its data).
+
+    Raises ``ValueError`` with a one-line reason for a missing, corrupt or foreign file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such model file")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not a readable SB3 model file ({error})") from error
+    name = data.get("_algorithm")
+    if not isinstance(name, str):
+        raise ValueError(f"{path}: not an sb3-ctd model (no _algorithm in its data)")
+    return algorithm_class(name).load(path, env=env, device="cpu")
