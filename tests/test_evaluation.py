@@ -1,0 +1,233 @@
+"""evaluate() on scripted policies whose answers are known, and CTDEvalCallback's logs."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.monitor import Monitor
+
+import sb3_ctd
+from sb3_ctd import IQL, CTDEvalCallback, PBMazeConfig, PBMazeEnv, evaluate
+from sb3_ctd.envs.core import ACTION_NAMES, DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
+
+# one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
+# make small LSTM updates 20x slower
+th.set_num_threads(1)
+
+KEYS = {
+    "mean_return",
+    "std_return",
+    "mean_length",
+    "steps_to_booth",
+    "optimal_steps_to_booth",
+    "booth_visits",
+    "channel_live_fraction",
+    "sender_policy_at_booth",
+    "delivery_fraction",
+    "n_episodes",
+}
+
+
+class Scripted:
+    """Open-loop joint policy: step t of an episode plays ``sender[t]`` and ``receiver[t]`` (the
+    last entry repeats). The recurrent state is the step counter, reset by ``episode_start``."""
+
+    def __init__(self, sender: Sequence[int], receiver: Sequence[int]):
+        self.sender, self.receiver = list(sender), list(receiver)
+
+    def steps(self, obs, state, episode_start) -> np.ndarray:
+        n = len(obs["sender"])
+        return np.zeros(n, dtype=int) if state is None else np.where(episode_start, 0, state)
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        t = self.steps(obs, state, episode_start)
+        last_s, last_r = len(self.sender) - 1, len(self.receiver) - 1
+        actions = [[self.sender[min(k, last_s)], self.receiver[min(k, last_r)]] for k in t]
+        return np.array(actions), t + 1
+
+
+class ScriptedWithPolicy(Scripted):
+    """Also reports a distribution that depends on the goal (read from the sender's observation,
+    whose last two entries are the goal) and on the parity of the step, so averages are checkable."""
+
+    def __init__(self, sender, receiver, dists: dict[tuple[str, int], np.ndarray]):
+        super().__init__(sender, receiver)
+        self.dists = dists
+
+    def action_probabilities(self, obs, state=None, episode_start=None):
+        t = self.steps(obs, state, episode_start)
+        goals = np.where(obs["sender"][:, -2] == 1, "up", "down")
+        probs = np.stack(
+            [np.stack([self.dists[goal, k % 2], np.full(7, 1 / 7)]) for goal, k in zip(goals, t)]
+        )
+        return probs, t + 1
+
+
+def spbmaze(**overrides) -> gym.Env:
+    return gym.make("sb3_ctd/SPBMaze-v0", **overrides)
+
+
+def test_sender_walking_to_the_booth_in_three_steps():
+    result = evaluate(Scripted([RIGHT, RIGHT, RIGHT, NOOP], [NOOP]), spbmaze(), n_eval_episodes=6)
+    assert set(result) == KEYS | {"mean_length"}
+    assert result["steps_to_booth"] == 3
+    assert result["optimal_steps_to_booth"] == 3
+    assert result["booth_visits"] == {"booth": 18.0}  # post-step states 3..20 of 20
+    assert result["channel_live_fraction"] == 0.0  # the receiver never went to its booth
+    assert result["sender_policy_at_booth"] == {"up": None, "down": None}
+    assert result["mean_return"] == result["std_return"] == 0.0  # truncated, no reward
+    assert result["mean_length"] == 20 and result["n_episodes"] == 6
+    assert result["delivery_fraction"] == 0.0
+
+
+def test_live_channel_fraction_and_deliveries_by_hand():
+    # the receiver reaches its booth (0, 1) after 2 LEFTs, the sender its booth after 3 RIGHTs, so the
+    # post-step states 3..20 are live: 18 of 20; the sender hints from step 4 on, on a live channel
+    policy = Scripted([RIGHT, RIGHT, RIGHT, HINT_UP], [LEFT, LEFT, NOOP])
+    result = evaluate(policy, spbmaze(), n_eval_episodes=4)
+    assert result["channel_live_fraction"] == pytest.approx(18 / 20)
+    assert result["delivery_fraction"] == 1.0
+    # without action_probabilities: the frequencies of the actions taken in live states
+    assert result["sender_policy_at_booth"]["up"] == [0, 0, 0, 0, 0, 1, 0]
+
+
+def test_sender_policy_is_averaged_over_the_live_states_acted_in():
+    # states acted in with the channel live: after steps 3..19, i.e. t = 3..19 (17 states: 9 odd, 8 even)
+    odd, even = np.eye(7)[HINT_UP], np.eye(7)[HINT_DOWN]
+    dists = {("up", 1): odd, ("up", 0): even, ("down", 1): np.eye(7)[UP], ("down", 0): np.eye(7)[DOWN]}
+    policy = ScriptedWithPolicy([RIGHT, RIGHT, RIGHT, NOOP], [LEFT, LEFT, NOOP], dists)
+    result = evaluate(policy, spbmaze(), n_eval_episodes=10, seed=3)
+    assert result["channel_live_fraction"] == pytest.approx(0.9)
+    np.testing.assert_allclose(result["sender_policy_at_booth"]["up"], (9 * odd + 8 * even) / 17)
+    np.testing.assert_allclose(
+        result["sender_policy_at_booth"]["down"], (9 * np.eye(7)[UP] + 8 * np.eye(7)[DOWN]) / 17
+    )
+
+
+def goals_of(env_id: str, seed: int, n: int) -> list[str]:
+    """The goals of ``n`` consecutive episodes of an env seeded once with ``seed``."""
+    env = gym.make(env_id)
+    goals = [env.reset(seed=seed)[1]["goal"]]
+    goals += [env.reset()[1]["goal"] for _ in range(n - 1)]
+    return goals
+
+
+def test_receiver_exiting_up_returns_by_goal_and_the_sender_never_reaches_a_booth():
+    # RIGHT, RIGHT to the junction (4, 1), then UP into the UP exit: 3 steps, +1 or -0.5
+    result = evaluate(Scripted([NOOP], [RIGHT, RIGHT, UP]), spbmaze(), n_eval_episodes=12, seed=5)
+    returns = np.array([1.0 if g == "up" else -0.5 for g in goals_of("sb3_ctd/SPBMaze-v0", 5, 12)])
+    assert 0 < np.mean(returns == 1.0) < 1  # both goals occur, so the check means something
+    assert result["mean_return"] == pytest.approx(returns.mean())
+    assert result["std_return"] == pytest.approx(returns.std())
+    assert result["mean_length"] == 3
+    assert result["steps_to_booth"] == 20  # never on a booth: the episode limit
+    assert result["booth_visits"] == {"booth": 0.0}
+
+
+def test_booth_visits_on_mpbmaze():
+    # from (3, 1): UP to the noisy booth (3, 0) for post-steps 1-3, DOWN, RIGHT to the costly booth
+    # (4, 1) for post-steps 5-6, then LEFT x3 to the perfect booth (1, 1) from post-step 9 to 20
+    plan = [UP, NOOP, NOOP, DOWN, RIGHT, NOOP, LEFT, LEFT, LEFT, NOOP]
+    result = evaluate(Scripted(plan, [NOOP]), gym.make("sb3_ctd/MPBMaze-v0"), n_eval_episodes=3)
+    assert result["booth_visits"] == {"perfect": 12.0, "costly": 2.0, "noisy": 3.0}
+    assert result["steps_to_booth"] == 1
+    assert result["optimal_steps_to_booth"] == 1
+
+
+def test_perfect_booth_reached_at_step_two_and_kept_scores_19_of_20():
+    result = evaluate(Scripted([LEFT, LEFT, NOOP], [NOOP]), gym.make("sb3_ctd/MPBMaze-v0"), n_eval_episodes=2)
+    assert result["booth_visits"] == {"perfect": 19.0, "costly": 0.0, "noisy": 0.0}
+    assert result["steps_to_booth"] == 2
+
+
+def test_starting_on_a_booth_counts_zero_steps():
+    env = PBMazeEnv(PBMazeConfig.spbmaze(sender_start=(7, 1)))
+    result = evaluate(Scripted([NOOP], [NOOP]), env, n_eval_episodes=2)
+    assert result["steps_to_booth"] == 0 and result["booth_visits"] == {"booth": 20.0}
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_vec_envs_and_wrapped_envs_give_the_same_metrics(n_envs):
+    policy = Scripted([RIGHT, RIGHT, RIGHT, HINT_DOWN], [LEFT, LEFT, NOOP])
+    single = evaluate(policy, Monitor(spbmaze()), n_eval_episodes=7)
+    vectorised = evaluate(policy, make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=n_envs), n_eval_episodes=7)
+    assert vectorised["n_episodes"] == 7
+    for key in ("steps_to_booth", "channel_live_fraction", "booth_visits", "delivery_fraction"):
+        assert vectorised[key] == single[key], key
+
+
+def test_seeded_evaluations_repeat_and_seeds_differ():
+    policy = Scripted([NOOP], [RIGHT, RIGHT, DOWN])
+    env = spbmaze()
+    first, again = evaluate(policy, env, 30, seed=1), evaluate(policy, env, 30, seed=1)
+    assert first == again
+    assert evaluate(policy, env, 30, seed=2)["mean_return"] != first["mean_return"]
+
+
+def test_a_model_is_evaluated_through_its_policy_distribution():
+    config = PBMazeConfig.spbmaze(sender_start=(7, 1), receiver_start=(0, 1))  # live from the start
+    model = IQL("MlpLstmPolicy", PBMazeEnv(config), seed=0)
+    result = evaluate(model, PBMazeEnv(config), n_eval_episodes=4)
+    for goal in ("up", "down"):
+        probs = result["sender_policy_at_booth"][goal]
+        assert probs is not None and len(probs) == 7
+        assert sum(probs) == pytest.approx(1.0)
+        assert min(probs) > 0  # a softmax, not the frequencies of greedy actions
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        evaluate(model, gym.make("sb3_ctd/MPBMaze-v0"), n_eval_episodes=1)
+
+
+def test_non_pbmaze_envs_and_bad_counts_are_refused():
+    with pytest.raises(ValueError, match="PBMaze"):
+        evaluate(Scripted([0], [0]), gym.make("CartPole-v1"), n_eval_episodes=1)
+    with pytest.raises(ValueError, match="n_eval_episodes"):
+        evaluate(Scripted([0], [0]), spbmaze(), n_eval_episodes=0)
+
+
+class Capture(KVWriter):
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.rows.append(dict(key_values))
+
+
+def test_eval_callback_logs_every_eval_freq_episodes(tmp_path):
+    model = IQL(
+        "MlpLstmPolicy", make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=2, seed=0), seed=0, learning_starts=60
+    )
+    capture = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    path = tmp_path / "eval.csv"
+    callback = CTDEvalCallback(spbmaze(), eval_freq=4, n_eval_episodes=3, log_path=path)
+    model.learn(400, callback=callback, log_interval=0)
+    with path.open() as file:
+        rows = list(csv.DictReader(file))
+    episodes = [int(r["episodes"]) for r in rows]
+    # one row each time the count crosses a multiple of 4 (a step of 2 envs crosses at most one)
+    assert episodes and all(b // 4 > a // 4 for a, b in zip([0, *episodes], episodes))
+    assert len(rows) == callback.n_episodes // 4
+    assert callback.n_episodes == model._episode_num
+    columns = set(rows[0])
+    policy_columns = {f"sender_policy_at_booth/{g}/{a}" for g in ("up", "down") for a in ACTION_NAMES}
+    assert {"episodes", "timesteps", "wall_time_s", "train_return_mean", "booth_visits/booth"} <= columns
+    assert policy_columns <= columns
+    assert all(int(r["n_episodes"]) == 3 for r in rows)
+    assert [float(r["wall_time_s"]) for r in rows] == sorted(float(r["wall_time_s"]) for r in rows)
+    logged = [row for row in capture.rows if "eval/mean_return" in row]
+    assert len(logged) == len(rows)
+    assert {"eval/booth_visits/booth", "eval/steps_to_booth", "eval/channel_live_fraction"} <= set(logged[0])
+    assert logged[0]["time/total_timesteps"] == int(rows[0]["timesteps"])
+    assert callback.last_metrics is not None and callback.last_metrics["n_episodes"] == 3
+
+
+def test_package_exports():
+    for name in ("IQL", "OBL", "CTDL", "evaluate", "CTDEvalCallback"):
+        assert name in sb3_ctd.__all__ and hasattr(sb3_ctd, name)

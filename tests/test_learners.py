@@ -1,0 +1,266 @@
+"""IQL, OBL and CTDL: exploration, target updates, learning runs, save/load (fresh process), errors."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import KVWriter, Logger
+
+import sb3_ctd  # noqa: F401  (registers the environments)
+from sb3_ctd import CTDL, IQL, OBL
+from sb3_ctd.common.policies import AGENTS
+from sb3_ctd.experiments.registry import make_env, make_model
+
+# one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
+# make small LSTM updates 20x slower
+th.set_num_threads(1)
+
+TINY = {"learning_starts": 40, "batch_size": 2}
+
+
+class Capture(KVWriter):
+    """Keeps every dumped row of the SB3 logger."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.rows.append(dict(key_values))
+
+
+def captured(model) -> Capture:
+    capture = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    return capture
+
+
+def spbmaze() -> gym.Env:
+    return gym.make("sb3_ctd/SPBMaze-v0")
+
+
+# ---------------------------------------------------------------------------- exploration
+def test_epsilon_is_one_during_warm_up_then_decays_linearly_to_the_floor():
+    model = IQL("MlpLstmPolicy", spbmaze(), seed=0)  # the paper's schedule is the default
+    assert (model.learning_starts, model.exploration_decay, model.exploration_final_eps) == (1000, 1e-5, 0.1)
+    for steps, eps in [(0, 1.0), (999, 1.0), (1000, 1.0), (1001, 1.0 - 1e-5), (51_000, 0.5), (91_000, 0.1)]:
+        model.num_timesteps = steps
+        assert model.exploration_rate == pytest.approx(eps, abs=1e-12), steps
+    model.num_timesteps = 10**7
+    assert model.exploration_rate == 0.1
+
+
+def test_epsilon_greedy_actions_follow_the_rate():
+    model = IQL("MlpLstmPolicy", spbmaze(), seed=0)
+    q = {a: th.randn(5000, 7) for a in AGENTS}
+    greedy = np.stack([q[a].argmax(-1).numpy() for a in AGENTS], axis=1)
+    model.num_timesteps = 10**7  # epsilon at its floor, 0.1
+    actions = model._select_actions(q)
+    # a random action equals the greedy one 1/7 of the time: P(not greedy) = 0.1 * 6/7
+    assert np.mean(actions != greedy) == pytest.approx(0.1 * 6 / 7, abs=0.015)
+    model.num_timesteps = 0
+    assert np.mean(model._select_actions(q) != greedy) == pytest.approx(6 / 7, abs=0.02)
+
+
+def test_warm_up_actions_are_uniform_whatever_q_says():
+    model = IQL("MlpLstmPolicy", make_env("SPBMaze-v0", 4, seed=0), seed=0, learning_starts=10**6)
+    with th.no_grad():  # make one action overwhelmingly greedy: warm-up must ignore it
+        for agent in AGENTS:
+            model.policy.q_net[agent].value.bias.fill_(0.0)
+            model.policy.q_net[agent].advantage.bias.copy_(th.tensor([0, 0, 0, 0, 100.0, 0, 0]))
+    model.learn(800)
+    actions = np.concatenate(
+        [model.replay_buffer.get(np.array([i])).actions[0] for i in range(len(model.replay_buffer))]
+    )
+    counts = np.bincount(actions.ravel(), minlength=7) / actions.size
+    np.testing.assert_allclose(counts, 1 / 7, atol=0.03)
+    assert model._n_updates == 0
+
+
+# ---------------------------------------------------------------------------- target networks
+def test_targets_are_copied_every_target_update_interval_gradient_updates():
+    model = IQL(
+        "MlpLstmPolicy", spbmaze(), seed=0, target_update_interval=3, learning_starts=10**6, batch_size=4
+    )
+    model.learn(200)  # fill the replay without training
+    assert model._n_updates == 0 and len(model.replay_buffer) > 0
+
+    def same() -> bool:
+        pairs = zip(model.policy.q_net.parameters(), model.policy.q_net_target.parameters())
+        return all(th.equal(p, t) for p, t in pairs)
+
+    model.train(gradient_steps=2, batch_size=4)
+    assert model._n_updates == 2 and not same()
+    model.train(gradient_steps=1, batch_size=4)
+    assert model._n_updates == 3 and same()
+    model.train(gradient_steps=1, batch_size=4)
+    assert not same()
+
+
+# ---------------------------------------------------------------------------- learning runs
+EXPECTED_KEYS = {
+    "iql": {"train/sender_td_loss", "train/receiver_td_loss", "train/loss", "rollout/exploration_rate"},
+    "iql_mi": {"train/sender_mi_loss", "train/sender_td_loss", "rollout/exploration_rate"},
+    "obl": {"train/sender_td_loss", "train/receiver_td_loss", "train/loss"},
+    "ctdl": {"train/sender_td_loss", "train/receiver_td_loss", "train/sender_mi_loss"},
+}
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+@pytest.mark.parametrize("algo", list(EXPECTED_KEYS))
+def test_learners_train_and_log(algo, n_envs):
+    model = make_model(algo, make_env("SPBMaze-v0", n_envs, seed=0), seed=0, **TINY)
+    capture = captured(model)
+    model.learn(240, log_interval=1)
+    keys = set().union(*capture.rows)
+    common = {"rollout/ep_rew_mean", "rollout/ep_len_mean", "time/episodes", "time/fps", "train/n_updates"}
+    assert EXPECTED_KEYS[algo] | common <= keys
+    assert model.num_timesteps >= 240 and model._n_updates > 0
+    assert len(model.replay_buffer) == model._episode_num > 0
+    losses = [row["train/loss"] for row in capture.rows if "train/loss" in row]
+    assert losses and np.all(np.isfinite(losses))
+    assert "train/receiver_mi_loss" not in keys  # the MI loss is the sender's
+
+
+def test_obl_stores_fictitious_transitions_for_both_agents():
+    model = OBL("MlpLstmPolicy", make_env("SPBMaze-v0", 2, seed=0), seed=0, **TINY)
+    model.learn(100)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    for agent in AGENTS:
+        dim = model.observation_space[agent].shape[0]
+        assert batch.extras[f"fict_obs/{agent}"].shape[-2:] == (2, dim)
+        assert batch.extras[f"fict_rewards/{agent}"].shape[-1] == 2
+    # the sender's observations never depend on the receiver: its fictitious ones are its real ones
+    real_next = batch.observations["sender"][:, 1:]
+    fictitious = batch.extras["fict_obs/sender"][:, :, 0]
+    mask = batch.mask & ~batch.dones
+    th.testing.assert_close(fictitious[mask], real_next[mask])
+
+
+# ---------------------------------------------------------------------------- save / load
+def observation_sequence(n_steps: int = 40) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    env = spbmaze()
+    rng = np.random.default_rng(1)
+    obs, _ = env.reset(seed=1)
+    seq, starts, start = [], [], True
+    for _ in range(n_steps):
+        seq.append(obs)
+        starts.append(start)
+        obs, _, terminated, truncated, _ = env.step(rng.integers(0, 7, size=2))
+        start = terminated or truncated
+        if start:
+            obs, _ = env.reset()
+    return {a: np.stack([o[a] for o in seq]) for a in AGENTS}, np.array(starts)
+
+
+PREDICT_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    import sb3_ctd
+
+    cls, model_path, data_path, out_path = getattr(sb3_ctd, sys.argv[1]), *sys.argv[2:]
+    model = cls.load(model_path)  # no env: the maze config comes from the zip
+    data = np.load(data_path)
+    state, actions = None, []
+    for t in range(len(data["starts"])):
+        obs = {"sender": data["sender"][t : t + 1], "receiver": data["receiver"][t : t + 1]}
+        start = data["starts"][t : t + 1]
+        action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+        actions.append(action[0])
+    np.save(out_path, np.array(actions))
+    """
+)
+
+
+def greedy_actions(model, observations, starts) -> np.ndarray:
+    state, actions = None, []
+    for t in range(len(starts)):
+        obs = {a: observations[a][t : t + 1] for a in AGENTS}
+        action, state = model.predict(obs, state=state, episode_start=starts[t : t + 1], deterministic=True)
+        actions.append(action[0])
+    return np.array(actions)
+
+
+@pytest.mark.parametrize("cls", [IQL, CTDL])
+def test_save_load_in_a_fresh_process_predicts_the_same_actions(cls, tmp_path: Path):
+    model = cls("MlpLstmPolicy", spbmaze(), seed=0, learning_starts=20, batch_size=4, learning_rate=1e-2)
+    initial = [p.clone() for p in model.policy.parameters()]
+    model.learn(300)
+    assert any(not th.equal(a, b) for a, b in zip(initial, model.policy.parameters()))  # trained
+    model.save(tmp_path / "model.zip")
+    observations, starts = observation_sequence()
+    np.savez(tmp_path / "data.npz", starts=starts, **observations)
+    script = tmp_path / "predict.py"
+    script.write_text(PREDICT_SCRIPT)
+    args = [cls.__name__, tmp_path / "model.zip", tmp_path / "data.npz", tmp_path / "actions.npy"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, script, *map(str, args)], check=True, capture_output=True, env=env)
+    expected = greedy_actions(model, observations, starts)
+    np.testing.assert_array_equal(np.load(tmp_path / "actions.npy"), expected)
+    assert len(np.unique(expected, axis=0)) > 1  # the sequence exercises more than one action
+
+
+def test_replay_round_trip_and_mismatch(tmp_path: Path):
+    model = IQL("MlpLstmPolicy", spbmaze(), seed=0, learning_starts=10**6)
+    model.learn(100)
+    model.save_replay_buffer(tmp_path / "replay.pkl")
+    other = IQL("MlpLstmPolicy", spbmaze(), seed=1)
+    other.load_replay_buffer(tmp_path / "replay.pkl")
+    assert len(other.replay_buffer) == len(model.replay_buffer)
+    np.testing.assert_array_equal(
+        other.replay_buffer.storage["actions"], model.replay_buffer.storage["actions"]
+    )
+    obl = OBL("MlpLstmPolicy", spbmaze(), seed=0)
+    with pytest.raises(ValueError, match="fields differ"):
+        obl.load_replay_buffer(tmp_path / "replay.pkl")  # OBL stores fictitious fields too
+
+
+@pytest.fixture(scope="module")
+def saved_iql(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("iql") / "iql.zip"
+    IQL("MlpLstmPolicy", spbmaze(), seed=0).save(path)
+    return path
+
+
+def test_loading_a_corrupt_or_truncated_file_is_a_clear_error(saved_iql: Path, tmp_path: Path):
+    garbage = tmp_path / "garbage.zip"
+    garbage.write_bytes(b"not a zip at all")
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes(saved_iql.read_bytes()[: saved_iql.stat().st_size // 2])
+    for path in (garbage, truncated):
+        with pytest.raises(ValueError, match=str(path.name)):
+            IQL.load(path)
+
+
+def test_loading_a_model_of_another_algorithm_is_a_clear_error(saved_iql: Path):
+    with pytest.raises(ValueError, match="a IQL model, not a CTDL model"):
+        CTDL.load(saved_iql)
+    with pytest.raises(ValueError, match="not a OBL model"):
+        OBL.load(saved_iql, env=spbmaze())
+
+
+def test_loading_with_a_mismatched_env_is_a_clear_error(saved_iql: Path):
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        IQL.load(saved_iql, env=gym.make("sb3_ctd/MPBMaze-v0"))
+    assert IQL.load(saved_iql, env=spbmaze()).maze_config.sender_length == 8
+
+
+class LookAlike(gym.Env):
+    """PBMaze's spaces without a maze behind them."""
+
+    def __init__(self) -> None:
+        self.observation_space = spbmaze().observation_space
+        self.action_space = spbmaze().action_space
+
+
+def test_an_env_without_a_pbmaze_config_is_refused():
+    with pytest.raises(ValueError, match="needs a PBMaze environment"):
+        IQL("MlpLstmPolicy", LookAlike())
