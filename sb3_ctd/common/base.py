@@ -214,7 +214,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Behaviour policy: sample each agent's action from softmax(Q / temperature)."""
         probs = th.stack([self.policy.probabilities(q_values[a]) for a in AGENTS], dim=1)
-        return th.multinomial(probs.flatten(0, 1), 1, generator=None).view(-1, len(AGENTS)).cpu().numpy()
+        return th.multinomial(probs.flatten(0, 1), 1).view(-1, len(AGENTS)).cpu().numpy()
 
     def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
         """The training reward of each stored step: the env's reward plus the MI reward."""

@@ -253,6 +253,3 @@ class MlpLstmPolicy(BasePolicy):
 
     def _predict(self, observation, deterministic: bool = False) -> th.Tensor:  # pragma: no cover - SB3 hook
         raise NotImplementedError("MlpLstmPolicy is recurrent: use predict(obs, state, episode_start)")
-
-    def forward(self, obs, deterministic: bool = False):  # pragma: no cover - SB3 hook
-        raise NotImplementedError("MlpLstmPolicy is recurrent: use step() or predict()")
