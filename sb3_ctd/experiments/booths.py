@@ -22,9 +22,8 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
-    experiment_record,
     run_jobs,
-    write_json,
+    write_results,
 )
 
 ENV_ID = "sb3_ctd/MPBMaze-v0"
@@ -94,14 +93,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     axes[0][0].legend(fontsize=8)
     fig.suptitle("MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
     figure = plotting.save(fig, args.out / "booths.png")
-    result = {
-        **experiment_record(args, argv, time.perf_counter() - start),
-        "booths": booths,
-        "summary": summary,
-    }
-    write_json(args.out / "booths.json", result)
-    print(f"wrote {figure} and {args.out / 'booths.json'}")
-    return result
+    return write_results(args, argv, start, "booths", figure, {"booths": booths, "summary": summary})
 
 
 if __name__ == "__main__":

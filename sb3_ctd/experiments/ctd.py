@@ -23,9 +23,8 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
-    experiment_record,
     run_jobs,
-    write_json,
+    write_results,
 )
 
 ENV_ID = "sb3_ctd/SPBMaze-v0"
@@ -172,8 +171,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     optimal = PBMazeConfig.spbmaze().optimal_steps_to_booth
     x, data = curves(jobs)
     figure = plot(x, data, optimal, args.out / "ctd.png")
-    result = {
-        **experiment_record(args, argv, time.perf_counter() - start),
+    data = {
         "baseline_episodes": args.baseline_episodes or args.episodes,
         "optimal_steps_to_booth": optimal,
         "summary": summarize(jobs, optimal),
@@ -182,9 +180,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             **{lab: {m: v.tolist() for m, v in d.items()} for lab, d in data.items()},
         },
     }
-    write_json(args.out / "ctd.json", result)
-    print(f"wrote {figure} and {args.out / 'ctd.json'}")
-    return result
+    return write_results(args, argv, start, "ctd", figure, data)
 
 
 if __name__ == "__main__":

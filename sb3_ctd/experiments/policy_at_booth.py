@@ -27,9 +27,8 @@ from sb3_ctd.experiments.registry import load_model
 from sb3_ctd.experiments.runner import (
     add_common_arguments,
     apply_quick,
-    experiment_record,
     run_jobs,
-    write_json,
+    write_results,
 )
 
 DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL", "OBL+IR")
@@ -134,14 +133,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         }
         for label, seeds in per_label.items()
     }
-    result = {
-        **experiment_record(args, argv, time.perf_counter() - start),
-        "actions": list(ACTION_NAMES),
-        "summary": summary,
-    }
-    write_json(args.out / "policy_at_booth.json", result)
-    print(f"wrote {figure} and {args.out / 'policy_at_booth.json'}")
-    return result
+    return write_results(
+        args, argv, start, "policy_at_booth", figure, {"actions": list(ACTION_NAMES), "summary": summary}
+    )
 
 
 if __name__ == "__main__":

@@ -170,3 +170,19 @@ def experiment_record(
         "version": __version__,
         "wall_time_s": round(wall_time, 1),
     }
+
+
+def write_results(
+    args: argparse.Namespace,
+    argv: Sequence[str] | None,
+    start: float,
+    name: str,
+    figure: Path,
+    data: dict[str, Any],
+) -> dict[str, Any]:
+    """Write ``OUT/<name>.json`` (the record of the command, then ``data``) beside the figure."""
+    result = {**experiment_record(args, argv, time.perf_counter() - start), **data}
+    path = args.out / f"{name}.json"
+    write_json(path, result)
+    print(f"wrote {figure} and {path}")
+    return result
