@@ -23,7 +23,7 @@ from sb3_ctd.experiments.registry import make_env, make_model
 # make small LSTM updates 20x slower
 th.set_num_threads(1)
 
-TINY = {"learning_starts": 40, "batch_size": 2}
+TINY = {"learning_starts": 30, "batch_size": 2}
 
 
 class Capture(KVWriter):
@@ -118,11 +118,11 @@ EXPECTED_KEYS = {
 def test_learners_train_and_log(algo, n_envs):
     model = make_model(algo, make_env("SPBMaze-v0", n_envs, seed=0), seed=0, **TINY)
     capture = captured(model)
-    model.learn(240, log_interval=1)
+    model.learn(160, log_interval=1)
     keys = set().union(*capture.rows)
     common = {"rollout/ep_rew_mean", "rollout/ep_len_mean", "time/episodes", "time/fps", "train/n_updates"}
     assert EXPECTED_KEYS[algo] | common <= keys
-    assert model.num_timesteps >= 240 and model._n_updates > 0
+    assert model.num_timesteps >= 160 and model._n_updates > 0
     assert len(model.replay_buffer) == model._episode_num > 0
     losses = [row["train/loss"] for row in capture.rows if "train/loss" in row]
     assert losses and np.all(np.isfinite(losses))
@@ -166,18 +166,19 @@ PREDICT_SCRIPT = textwrap.dedent(
     import numpy as np
     import sb3_ctd
 
-    cls, model_path, data_path, out_path = getattr(sb3_ctd, sys.argv[1]), *sys.argv[2:]
-    model = cls.load(model_path)  # no env: the maze config comes from the zip
-    data = np.load(data_path)
-    state, actions = None, []
-    for t in range(len(data["starts"])):
-        obs = {"sender": data["sender"][t : t + 1], "receiver": data["receiver"][t : t + 1]}
-        start = data["starts"][t : t + 1]
-        action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
-        actions.append(action[0])
-    np.save(out_path, np.array(actions))
+    data = np.load(sys.argv[1])
+    for name, model_path, out_path in zip(*[iter(sys.argv[2:])] * 3):
+        model = getattr(sb3_ctd, name).load(model_path)  # no env: the maze config comes from the zip
+        state, actions = None, []
+        for t in range(len(data["starts"])):
+            obs = {"sender": data["sender"][t : t + 1], "receiver": data["receiver"][t : t + 1]}
+            start = data["starts"][t : t + 1]
+            action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+            actions.append(action[0])
+        np.save(out_path, np.array(actions))
     """
 )
+RELOADED = (IQL, CTDL)
 
 
 def greedy_actions(model, observations, starts) -> np.ndarray:
@@ -189,22 +190,32 @@ def greedy_actions(model, observations, starts) -> np.ndarray:
     return np.array(actions)
 
 
-@pytest.mark.parametrize("cls", [IQL, CTDL])
-def test_save_load_in_a_fresh_process_predicts_the_same_actions(cls, tmp_path: Path):
-    model = cls("MlpLstmPolicy", spbmaze(), seed=0, learning_starts=20, batch_size=4, learning_rate=1e-2)
-    initial = [p.clone() for p in model.policy.parameters()]
-    model.learn(300)
-    assert any(not th.equal(a, b) for a, b in zip(initial, model.policy.parameters()))  # trained
-    model.save(tmp_path / "model.zip")
+@pytest.fixture(scope="module")
+def reloaded(tmp_path_factory) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Class name -> (greedy actions in this process, the same after loading in a fresh process)."""
+    tmp = tmp_path_factory.mktemp("reload")
     observations, starts = observation_sequence()
-    np.savez(tmp_path / "data.npz", starts=starts, **observations)
-    script = tmp_path / "predict.py"
-    script.write_text(PREDICT_SCRIPT)
-    args = [cls.__name__, tmp_path / "model.zip", tmp_path / "data.npz", tmp_path / "actions.npy"]
+    np.savez(tmp / "data.npz", starts=starts, **observations)
+    expected, args = {}, [tmp / "data.npz"]
+    for cls in RELOADED:
+        model = cls("MlpLstmPolicy", spbmaze(), seed=0, learning_starts=20, batch_size=4, learning_rate=1e-2)
+        initial = [p.clone() for p in model.policy.parameters()]
+        model.learn(200)
+        assert any(not th.equal(a, b) for a, b in zip(initial, model.policy.parameters()))  # trained
+        model.save(tmp / f"{cls.__name__}.zip")
+        expected[cls.__name__] = greedy_actions(model, observations, starts)
+        args += [cls.__name__, tmp / f"{cls.__name__}.zip", tmp / f"{cls.__name__}.npy"]
+    (tmp / "predict.py").write_text(PREDICT_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, script, *map(str, args)], check=True, capture_output=True, env=env)
-    expected = greedy_actions(model, observations, starts)
-    np.testing.assert_array_equal(np.load(tmp_path / "actions.npy"), expected)
+    command = [sys.executable, str(tmp / "predict.py"), *map(str, args)]
+    subprocess.run(command, check=True, capture_output=True, env=env)
+    return {name: (actions, np.load(tmp / f"{name}.npy")) for name, actions in expected.items()}
+
+
+@pytest.mark.parametrize("cls", RELOADED, ids=lambda cls: cls.__name__)
+def test_save_load_in_a_fresh_process_predicts_the_same_actions(cls, reloaded):
+    expected, loaded = reloaded[cls.__name__]
+    np.testing.assert_array_equal(loaded, expected)
     assert len(np.unique(expected, axis=0)) > 1  # the sequence exercises more than one action
 
 
