@@ -12,6 +12,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import sb3_ctd
 from sb3_ctd import IQL, CTDEvalCallback, PBMazeConfig, PBMazeEnv, evaluate
@@ -157,7 +158,8 @@ def test_starting_on_a_booth_counts_zero_steps():
 def test_vec_envs_and_wrapped_envs_give_the_same_metrics(n_envs):
     policy = Scripted([RIGHT, RIGHT, RIGHT, HINT_DOWN], [LEFT, LEFT, NOOP])
     single = evaluate(policy, Monitor(spbmaze()), n_eval_episodes=7)
-    vectorised = evaluate(policy, make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=n_envs), n_eval_episodes=7)
+    vec_env = VecMonitor(DummyVecEnv([spbmaze] * n_envs))  # a VecEnvWrapper on top, too
+    vectorised = evaluate(policy, vec_env, n_eval_episodes=7)
     assert vectorised["n_episodes"] == 7
     for key in ("steps_to_booth", "channel_live_fraction", "booth_visits", "delivery_fraction"):
         assert vectorised[key] == single[key], key

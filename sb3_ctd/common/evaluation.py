@@ -107,7 +107,7 @@ def evaluate(
     config = maze_config(vec_env)
     if isinstance(model, BaseAlgorithm):
         check_for_correct_spaces(vec_env, model.observation_space, model.action_space)
-        action_probabilities = model.policy.action_probabilities
+        action_probabilities = getattr(model.policy, "action_probabilities", None)
     else:
         action_probabilities = getattr(model, "action_probabilities", None)
 
@@ -118,7 +118,9 @@ def evaluate(
     if seed is not None:
         vec_env.seed(seed)
     observation = vec_env.reset()
-    infos = list(vec_env.reset_infos)  # describe the states about to be acted in
+    # reset infos live on the innermost VecEnv (VecEnvWrappers keep empty ones of their own)
+    innermost = vec_env.unwrapped
+    infos = list(innermost.reset_infos)  # describe the states about to be acted in
     running = [_Episode.start(info) for info in infos]
     finished: list[_Episode] = []
     policy_sum = {goal: np.zeros(N_ACTIONS) for goal in GOAL_NAMES}
@@ -146,7 +148,7 @@ def evaluate(
             if dones[i]:
                 finished.append(running[i])
                 counts[i] += 1
-                infos[i] = vec_env.reset_infos[i]
+                infos[i] = innermost.reset_infos[i]
                 running[i] = _Episode.start(infos[i])
         episode_start = dones
 
