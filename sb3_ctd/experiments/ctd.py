@@ -62,7 +62,10 @@ def metric(row: dict[str, float], name: str) -> float:
 
 
 def jobs_for(args: argparse.Namespace, labels: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
-    baseline_episodes = getattr(args, "baseline_episodes", None) or args.episodes
+    if args.quick:
+        apply_quick(args, episodes=200)
+        args.baseline_episodes = min(args.baseline_episodes or args.episodes, args.episodes)
+    baseline_episodes = args.baseline_episodes or args.episodes
     return [
         TrainJob(
             label=label,
@@ -141,15 +144,11 @@ def plot(x: np.ndarray, data: dict[str, dict[str, np.ndarray]], optimal: int, pa
     return plotting.save(fig, path)
 
 
-def build_parser(prog: str = "sb3-ctd experiment ctd") -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+def add_ctd_arguments(parser: argparse.ArgumentParser, algorithms: Sequence[str]) -> None:
+    """The options of the experiments on the CTD runs (``ctd`` and ``policy-at-booth`` share them)."""
     add_common_arguments(parser, episodes=12_000, out="outputs/ctd")
     parser.add_argument(
-        "--algos",
-        nargs="+",
-        default=list(DEFAULT_ALGORITHMS),
-        choices=list(ALGORITHMS),
-        help="curves to draw",
+        "--algos", nargs="+", default=list(algorithms), choices=list(ALGORITHMS), help="algorithms"
     )
     parser.add_argument(
         "--baseline-episodes",
@@ -157,14 +156,16 @@ def build_parser(prog: str = "sb3-ctd experiment ctd") -> argparse.ArgumentParse
         default=None,
         help="episodes of every algorithm but CTDL (default: --episodes): a cheaper no-discovery check",
     )
+
+
+def build_parser(prog: str = "sb3-ctd experiment ctd") -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    add_ctd_arguments(parser, DEFAULT_ALGORITHMS)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
-    apply_quick(args, episodes=200)
-    if args.quick and args.baseline_episodes:
-        args.baseline_episodes = min(args.baseline_episodes, args.episodes)
     start = time.perf_counter()
     jobs = jobs_for(args, args.algos)
     run_jobs(jobs, args.workers, args.ray)

@@ -25,8 +25,6 @@ from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.experiments import ctd, plotting
 from sb3_ctd.experiments.registry import load_model
 from sb3_ctd.experiments.runner import (
-    add_common_arguments,
-    apply_quick,
     run_jobs,
     write_results,
 )
@@ -87,8 +85,7 @@ def probe_sender_policy(
 
 def build_parser(prog: str = "sb3-ctd experiment policy-at-booth") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
-    add_common_arguments(parser, episodes=12_000, out="outputs/ctd")
-    parser.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGORITHMS), choices=list(ctd.ALGORITHMS))
+    ctd.add_ctd_arguments(parser, DEFAULT_ALGORITHMS)
     parser.add_argument(
         "--probe-episodes", type=int, default=40, help="probe episodes per model (default 40)"
     )
@@ -97,7 +94,6 @@ def build_parser(prog: str = "sb3-ctd experiment policy-at-booth") -> argparse.A
 
 def main(argv: Sequence[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
-    apply_quick(args, episodes=200)
     start = time.perf_counter()
     jobs = ctd.jobs_for(args, args.algos)
     run_jobs(jobs, args.workers, args.ray)
