@@ -275,3 +275,22 @@ class LookAlike(gym.Env):
 def test_an_env_without_a_pbmaze_config_is_refused():
     with pytest.raises(ValueError, match="needs a PBMaze environment"):
         IQL("MlpLstmPolicy", LookAlike())
+
+
+def test_loading_a_foreign_sb3_model_names_it(tmp_path: Path):
+    from stable_baselines3 import DQN
+
+    path = tmp_path / "dqn.zip"
+    DQN("MlpPolicy", "CartPole-v1", learning_starts=0).save(path)
+    with pytest.raises(ValueError, match="non-sb3-ctd model, not a IQL model"):
+        IQL.load(path)
+
+
+def test_set_random_seed_reseeds_the_learners_own_generator():
+    model = IQL("MlpLstmPolicy", gym.make("sb3_ctd/SPBMaze-v0"), seed=0)
+    model.set_random_seed(7)
+    first = model._rng.random(3)
+    model.set_random_seed(7)
+    assert np.array_equal(first, model._rng.random(3))
+    model.set_random_seed(8)
+    assert not np.array_equal(first, model._rng.random(3))

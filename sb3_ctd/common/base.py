@@ -17,6 +17,7 @@ environments stepped in lockstep); it is a parameter.
 from __future__ import annotations
 
 import io
+import json
 import pathlib
 import pickle
 import sys
@@ -169,13 +170,12 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
+        self.set_random_seed(self.seed)  # also the learner's own generator (exploration, replay)
         if self.env is not None:
             self.maze_config = self._env_config()
         if self.maze_config is None:
             raise ValueError("no PBMaze config: pass an env")
         self.maze = Maze.from_config(self.maze_config)
-        self._rng = np.random.default_rng(self.seed)
         obs_dims = {a: int(np.prod(self.observation_space[a].shape)) for a in AGENTS}
         self.replay_buffer = EpisodeReplayBuffer(
             self.buffer_size, self.maze_config.episode_limit, obs_dims, self._extra_fields(), self.device
@@ -186,6 +186,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self._collector = None
         self._lstm_states: LSTMStates | None = None
         self._delivery_window: deque[float] = deque(maxlen=self._stats_window_size)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed SB3's generators and the learner's own (exploration, replay sampling, fictitious draws)."""
+        super().set_random_seed(seed)
+        self._rng = np.random.default_rng(seed)
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states", "_episode_flags"]
@@ -408,6 +413,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         **kwargs,
     ) -> SelfAlgorithm:
         """SB3's ``load`` with clear errors for a corrupt file or one of another algorithm."""
+        saved = _saved_algorithm(path)
+        if saved is not None and saved != cls.__name__:
+            raise ValueError(f"{path}: a {saved} model, not a {cls.__name__} model")
         try:
             model = super().load(path, env=env, **kwargs)
         except (zipfile.BadZipFile, EOFError, KeyError, pickle.UnpicklingError) as error:
@@ -418,6 +426,21 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         if saved != cls.__name__:
             raise ValueError(f"{path}: a {saved or 'non-sb3-ctd'} model, not a {cls.__name__} model")
         return model
+
+
+def _saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
+    """The algorithm class recorded in a model file (read before SB3 builds anything), or
+    ``"a non-sb3-ctd"`` for a readable SB3 file without one; None when ``path`` is not a file path
+    or not a readable zip (SB3's own load then reports it)."""
+    if not isinstance(path, str | pathlib.Path):
+        return None
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (OSError, zipfile.BadZipFile, KeyError, ValueError):
+        return None
+    name = data.get("_algorithm") if isinstance(data, dict) else None
+    return name if isinstance(name, str) else "non-sb3-ctd"
 
 
 def _check_positive(**values: int) -> None:
