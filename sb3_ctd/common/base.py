@@ -428,18 +428,26 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         return model
 
 
+def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
+    """The JSON ``data`` of an SB3 model zip, read without building anything. Raises the zip's or
+    the JSON's own error (``OSError``, ``zipfile.BadZipFile``, ``KeyError``, ``ValueError``)."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    if not isinstance(data, dict):
+        raise ValueError("its data is not a JSON object")
+    return data
+
+
 def _saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
     """The algorithm class recorded in a model file (read before SB3 builds anything), or
-    ``"a non-sb3-ctd"`` for a readable SB3 file without one; None when ``path`` is not a file path
+    ``"non-sb3-ctd"`` for a readable SB3 file without one; None when ``path`` is not a file path
     or not a readable zip (SB3's own load then reports it)."""
     if not isinstance(path, str | pathlib.Path):
         return None
     try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
+        name = read_saved_data(path).get("_algorithm")
     except (OSError, zipfile.BadZipFile, KeyError, ValueError):
         return None
-    name = data.get("_algorithm") if isinstance(data, dict) else None
     return name if isinstance(name, str) else "non-sb3-ctd"
 
 

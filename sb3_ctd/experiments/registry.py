@@ -9,7 +9,6 @@ env overrides that define it: the paper's IQL + IR is IQL on a maze with
 from __future__ import annotations
 
 import inspect
-import json
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -22,6 +21,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 import sb3_ctd  # noqa: F401  (registers the environments)
+from sb3_ctd.common.base import read_saved_data
 from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.envs.config import PBMazeConfig
@@ -182,9 +182,8 @@ def load_model(path: str | Path, env: VecEnv | gym.Env | None = None) -> BaseAlg
     if not path.is_file():
         raise ValueError(f"{path}: no such model file")
     try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        data = read_saved_data(path)
+    except (zipfile.BadZipFile, KeyError, ValueError) as error:
         raise ValueError(f"{path}: not a readable SB3 model file ({error})") from error
     name = data.get("_algorithm")
     if not isinstance(name, str):
