@@ -151,3 +151,58 @@ def test_collector_refuses_an_episode_longer_than_the_limit():
     collector.add(step)
     with pytest.raises(RuntimeError, match="episode_limit"):
         collector.add(step)
+
+
+# ---------------------------------------------------------------------------- derived-value cache
+class CountingCompute:
+    """A derived value (the sender observations' first column) that records which episodes it saw."""
+
+    def __init__(self) -> None:
+        self.seen: list[list[int]] = []
+
+    def __call__(self, batch) -> th.Tensor:
+        self.seen.append(batch.lengths.tolist())
+        return batch.observations["sender"][:, :-1, 0] * 2
+
+
+def test_cache_computes_each_episode_once_per_version_and_matches_direct_computation():
+    buffer = make_buffer(capacity=3)
+    for length, tag in [(2, 10.0), (4, 20.0), (3, 30.0)]:
+        buffer.add(episode(length, tag))
+    compute = CountingCompute()
+    batch = buffer.get(np.array([1, 0, 1]))
+    values = buffer.cached("x", batch, 0, compute)
+    assert th.equal(values, compute.__class__()(batch))  # same as computing on the batch itself
+    assert sorted(compute.seen[0]) == [2, 4]  # episodes 0 and 1, each once
+    buffer.cached("x", buffer.get(np.array([0, 2])), 0, compute)
+    assert compute.seen[1] == [3]  # only episode 2 was new at version 0
+    assert th.equal(buffer.cached("x", batch, 0, compute), values) and len(compute.seen) == 2
+    buffer.cached("x", batch, 1, compute)  # a new version (a target copy) recomputes
+    assert sorted(compute.seen[2]) == [2, 4]
+
+
+def test_cache_forgets_an_overwritten_slot_and_is_not_pickled():
+    import pickle
+
+    buffer = make_buffer(capacity=2)
+    buffer.add(episode(2, tag=10.0))
+    buffer.add(episode(2, tag=20.0))
+    compute = CountingCompute()
+    buffer.cached("x", buffer.get(np.array([0, 1])), 0, compute)
+    buffer.add(episode(3, tag=30.0))  # overwrites slot 0
+    values = buffer.cached("x", buffer.get(np.array([0, 1])), 0, compute)
+    assert compute.seen[-1] == [3]
+    assert values[0, 0].item() == 60.0
+    restored = pickle.loads(pickle.dumps(buffer))
+    assert restored._caches == {}
+    restored.cached("x", restored.get(np.array([0, 1])), 0, compute)
+    assert sorted(compute.seen[-1]) == [2, 3]
+
+
+def test_a_batch_not_from_the_buffer_is_computed_directly():
+    buffer = make_buffer()
+    buffer.add(episode(2, tag=10.0))
+    batch = buffer.get(np.array([0]))._replace(indices=None)
+    compute = CountingCompute()
+    assert th.equal(buffer.cached("x", batch, 0, compute), compute.__class__()(batch))
+    assert buffer._caches == {}

@@ -104,6 +104,41 @@ def test_targets_are_copied_every_target_update_interval_gradient_updates():
     assert not same()
 
 
+@pytest.mark.parametrize("cls", [IQL, CTDL])
+def test_cached_target_outputs_train_like_recomputing_them_every_update(cls):
+    """Target outputs are cached per episode between target copies; the updates must not change."""
+
+    def trained(cache: bool):
+        model = cls("MlpLstmPolicy", spbmaze(), seed=0, target_update_interval=4, learning_starts=10**6)
+        model.learn(400)
+        if not cache:
+            model.replay_buffer.cached = lambda name, batch, version, compute: compute(batch)
+        model.train(gradient_steps=10, batch_size=8)
+        return [p.detach().clone() for p in model.policy.q_net.parameters()]
+
+    for cached, direct in zip(trained(True), trained(False)):
+        th.testing.assert_close(cached, direct, rtol=1e-4, atol=1e-5)
+
+
+def test_train_freq_updates_every_n_finished_episodes():
+    model = IQL(
+        "MlpLstmPolicy", spbmaze(), seed=0, learning_starts=0, batch_size=2, train_freq=(3, "episode")
+    )
+    model.learn(300)
+    assert model.train_freq == 3 and model._n_updates == model._episode_num // 3 > 0
+    model = IQL(
+        "MlpLstmPolicy", spbmaze(), seed=0, learning_starts=0, batch_size=2, train_freq=1, gradient_steps=2
+    )
+    model.learn(100)
+    assert model._n_updates == 2 * model._episode_num
+
+
+@pytest.mark.parametrize("train_freq", [0, -1, 1.5, (2, "step"), (2,), True])
+def test_bad_train_freq_is_rejected(train_freq):
+    with pytest.raises(ValueError, match="train_freq"):
+        IQL("MlpLstmPolicy", spbmaze(), train_freq=train_freq)
+
+
 # ---------------------------------------------------------------------------- learning runs
 EXPECTED_KEYS = {
     "iql": {"train/sender_td_loss", "train/receiver_td_loss", "train/loss", "rollout/exploration_rate"},
@@ -169,29 +204,34 @@ PREDICT_SCRIPT = textwrap.dedent(
     data = np.load(sys.argv[1])
     for name, model_path, out_path in zip(*[iter(sys.argv[2:])] * 3):
         model = getattr(sb3_ctd, name).load(model_path)  # no env: the maze config comes from the zip
-        state, actions = None, []
+        state, actions, probs = None, [], []
         for t in range(len(data["starts"])):
             obs = {"sender": data["sender"][t : t + 1], "receiver": data["receiver"][t : t + 1]}
             start = data["starts"][t : t + 1]
+            probs.append(model.policy.action_probabilities(obs, state=state, episode_start=start)[0][0])
             action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
             actions.append(action[0])
-        np.save(out_path, np.array(actions))
+        np.savez(out_path, actions=np.array(actions), probs=np.array(probs))
     """
 )
 RELOADED = (IQL, CTDL)
 
 
-def greedy_actions(model, observations, starts) -> np.ndarray:
-    state, actions = None, []
+def greedy_actions(model, observations, starts) -> dict[str, np.ndarray]:
+    """Greedy joint actions and the policy's distributions along the sequence."""
+    state, actions, probs = None, [], []
     for t in range(len(starts)):
         obs = {a: observations[a][t : t + 1] for a in AGENTS}
+        probs.append(
+            model.policy.action_probabilities(obs, state=state, episode_start=starts[t : t + 1])[0][0]
+        )
         action, state = model.predict(obs, state=state, episode_start=starts[t : t + 1], deterministic=True)
         actions.append(action[0])
-    return np.array(actions)
+    return {"actions": np.array(actions), "probs": np.array(probs)}
 
 
 @pytest.fixture(scope="module")
-def reloaded(tmp_path_factory) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def reloaded(tmp_path_factory) -> dict[str, tuple[dict, dict]]:
     """Class name -> (greedy actions in this process, the same after loading in a fresh process)."""
     tmp = tmp_path_factory.mktemp("reload")
     observations, starts = observation_sequence()
@@ -204,19 +244,21 @@ def reloaded(tmp_path_factory) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         assert any(not th.equal(a, b) for a, b in zip(initial, model.policy.parameters()))  # trained
         model.save(tmp / f"{cls.__name__}.zip")
         expected[cls.__name__] = greedy_actions(model, observations, starts)
-        args += [cls.__name__, tmp / f"{cls.__name__}.zip", tmp / f"{cls.__name__}.npy"]
+        args += [cls.__name__, tmp / f"{cls.__name__}.zip", tmp / f"{cls.__name__}.npz"]
     (tmp / "predict.py").write_text(PREDICT_SCRIPT)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     command = [sys.executable, str(tmp / "predict.py"), *map(str, args)]
     subprocess.run(command, check=True, capture_output=True, env=env)
-    return {name: (actions, np.load(tmp / f"{name}.npy")) for name, actions in expected.items()}
+    return {name: (run, dict(np.load(tmp / f"{name}.npz"))) for name, run in expected.items()}
 
 
 @pytest.mark.parametrize("cls", RELOADED, ids=lambda cls: cls.__name__)
 def test_save_load_in_a_fresh_process_predicts_the_same_actions(cls, reloaded):
     expected, loaded = reloaded[cls.__name__]
-    np.testing.assert_array_equal(loaded, expected)
-    assert len(np.unique(expected, axis=0)) > 1  # the sequence exercises more than one action
+    np.testing.assert_array_equal(loaded["actions"], expected["actions"])
+    np.testing.assert_allclose(loaded["probs"], expected["probs"], rtol=1e-5, atol=1e-7)
+    # the sequence exercises the networks: their distributions change along it
+    assert np.ptp(expected["probs"], axis=0).max() > 1e-3
 
 
 def test_replay_round_trip_and_mismatch(tmp_path: Path):

@@ -125,7 +125,7 @@ def test_fictitious_target_by_hand(beta):
     mi = np.array([[0.0, 1.1], [0.3, 0.0]])
     dones = np.array([[False, False], [True, False]])
     batch, obs_s, fict_s = _hand_batch(model, rewards, dones, mi)
-    target = model._td_targets(batch, 0, None)[0]
+    target = model._td_targets(batch, 0, None, model._target_outputs(batch, 0))[0]
 
     net = model.policy.q_net_target["sender"]
     g = model.gamma
@@ -147,7 +147,7 @@ def test_second_fictitious_terminal_stops_after_two_rewards():
     rewards = np.array([[0.5, -0.25], [0.0, 0.0]])
     dones = np.array([[False, True], [False, True]])
     batch, _, _ = _hand_batch(model, rewards, dones, np.zeros((2, 2)))
-    target = model._td_targets(batch, 1, None)[0]
+    target = model._td_targets(batch, 1, None, model._target_outputs(batch, 1))[0]
     assert target[0].item() == pytest.approx(0.5 + model.gamma * -0.25, rel=1e-6)
     assert target[1].item() == pytest.approx(0.0, abs=1e-7)
 

@@ -6,12 +6,17 @@ Subclasses change the learner through a few hooks rather than by copying the loo
 - :meth:`_step_extras` fills them at rollout time, from the env's ``info`` or its state;
 - :meth:`_select_actions` is the behaviour policy (Boltzmann here, epsilon-greedy in IQL);
 - :meth:`_rewards` shapes the stored task reward at training time (``beta * mi`` in CTDL);
-- :meth:`_td_targets` computes the targets (double-Q here, fictitious in OBL);
+- :meth:`_target_outputs` is what the target network says of each stored step (cached per
+  episode until the next target copy), :meth:`_td_targets` turns it into the TD targets
+  (double-Q here, fictitious in OBL);
 - :meth:`_extra_losses` adds losses (the MI loss of CTDL, DIAL's loss).
 
 Replay ratio: the paper updates once per environment step, which on a 2-core machine costs hours
-per seed. Here ``gradient_steps`` updates are done per *finished episode* (with ``n_envs``
-environments stepped in lockstep); it is a parameter.
+per seed. Here ``gradient_steps`` updates are done every ``train_freq`` *finished episodes* (SB3's
+names, counted in episodes over all ``n_envs`` environments stepped in lockstep). The default, one
+update of 32 episodes every 2 episodes, learns as much per second as one per episode (CTDL
+discovers the SPBMaze booth at 300-700 episodes instead of 220-280, in about the same wall time)
+and runs IQL at about 1 000 env steps/s on one core; ``docs/benchmarks.md`` has the figures.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import obs_as_tensor, polyak_update, safe_mean
 
+from sb3_ctd.belief import sample_categorical
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
 from sb3_ctd.envs.config import PBMazeConfig
@@ -77,7 +83,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     :param batch_size: episodes per gradient update.
     :param gamma: discount factor.
     :param target_update_interval: copy the online networks to the targets every this many updates.
-    :param gradient_steps: gradient updates per finished episode (the replay ratio).
+    :param train_freq: update every this many finished episodes (over all envs); an int, or SB3's
+        ``(n, "episode")``.
+    :param gradient_steps: gradient updates each time (the replay ratio is
+        ``gradient_steps / train_freq`` updates of ``batch_size`` episodes per new episode).
     :param temperature: Boltzmann temperature of the policy's distribution.
     :param max_grad_norm: gradient clipping.
     :param beta: weight of the MI reward ``beta * I(A^1; O^2)`` (uniform p(a)) added to every reward.
@@ -103,6 +112,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         batch_size: int = 32,
         gamma: float = 0.99,
         target_update_interval: int = 100,
+        train_freq: int | tuple[int, str] = 2,
         gradient_steps: int = 1,
         temperature: float = 1.0,
         max_grad_norm: float = 10.0,
@@ -133,6 +143,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         _check_positive(
             buffer_size=buffer_size, batch_size=batch_size, target_update_interval=target_update_interval
         )
+        train_freq = _episodes(train_freq)
         if gradient_steps < 0 or learning_starts < 0:
             raise ValueError("gradient_steps and learning_starts must be >= 0")
         if temperature <= 0:
@@ -146,7 +157,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.batch_size = batch_size
         self.gamma = gamma
         self.target_update_interval = target_update_interval
+        self.train_freq = train_freq
         self.gradient_steps = gradient_steps
+        self._episodes_since_train = 0
         self.temperature = temperature
         self.max_grad_norm = max_grad_norm
         self.maze_config: PBMazeConfig | None = self._env_config() if self.env is not None else None
@@ -219,23 +232,33 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Behaviour policy: sample each agent's action from softmax(Q / temperature)."""
         probs = th.stack([self.policy.probabilities(q_values[a]) for a in AGENTS], dim=1)
-        return th.multinomial(probs.flatten(0, 1), 1).view(-1, len(AGENTS)).cpu().numpy()
+        return sample_categorical(probs.cpu().numpy(), self._rng)
 
     def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
         """The training reward of each stored step: the env's reward plus the MI reward."""
         return batch.rewards + self.beta * batch.extras["mi"]
 
-    def _td_targets(self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor) -> th.Tensor:
+    def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
+        """What the target network says of each stored step, ``(B, T, ...)``: here the target
+        Q-values of ``o_{t+1}``, ``(B, T, n_actions)``.
+
+        It must depend on the stored episode and the target network only: the learner caches it
+        per episode until the next target copy (:meth:`EpisodeReplayBuffer.cached`).
+        """
+        agent = AGENTS[agent_index]
+        q_target = self.policy.q_net_target[agent](batch.observations[agent].transpose(0, 1)).q_values
+        return q_target.transpose(0, 1)[:, 1:]
+
+    def _td_targets(
+        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
+    ) -> th.Tensor:
         """Double-Q targets ``r_t + gamma * Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``.
 
         The time limit counts as terminal: the limit is part of the task and the recurrent agents
         can count steps, so bootstrapping past it would value steps that cannot happen.
         """
-        agent = AGENTS[agent_index]
-        q_target = self.policy.q_net_target[agent](batch.observations[agent].transpose(0, 1)).q_values
-        q_target = q_target.transpose(0, 1)[:, 1:]
         best = q_online[:, 1:].argmax(-1, keepdim=True)
-        next_value = q_target.gather(-1, best).squeeze(-1)
+        next_value = target_outputs.gather(-1, best).squeeze(-1)
         return self._rewards(batch) + self.gamma * (~batch.dones).float() * next_value
 
     def _extra_losses(
@@ -266,6 +289,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         logs: dict[str, list[float]] = defaultdict(list)
         for _ in range(gradient_steps):
             batch = self.replay_buffer.sample(batch_size, self._rng)
+            target_version = self._n_updates // self.target_update_interval  # target copies so far
             loss = th.zeros((), device=self.device)
             for k, agent in enumerate(AGENTS):
                 out = self.policy.q_net[agent](batch.observations[agent].transpose(0, 1))
@@ -277,7 +301,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
                 )
                 q_taken = out.q_values[:, :-1].gather(-1, batch.actions[..., k : k + 1]).squeeze(-1)
                 with th.no_grad():
-                    targets = self._td_targets(batch, k, out.q_values.detach())
+                    target_outputs = self.replay_buffer.cached(
+                        f"target/{agent}", batch, target_version, lambda b, k=k: self._target_outputs(b, k)
+                    )
+                    targets = self._td_targets(batch, k, out.q_values.detach(), target_outputs)
                 td_loss = 0.5 * masked_mean((q_taken - targets) ** 2, batch.mask)
                 logs[f"{agent}_td_loss"].append(td_loss.item())
                 loss = loss + td_loss
@@ -369,7 +396,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
                 break
             self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
             if n_finished and self.num_timesteps >= self.learning_starts and self.gradient_steps > 0:
-                self.train(self.gradient_steps * n_finished, self.batch_size)
+                self._episodes_since_train += n_finished
+                rounds, self._episodes_since_train = divmod(self._episodes_since_train, self.train_freq)
+                if rounds:
+                    self.train(self.gradient_steps * rounds, self.batch_size)
             if log_interval and self._episode_num - last_logged >= log_interval:
                 last_logged = self._episode_num
                 self._dump_logs()
@@ -395,6 +425,13 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         """Log the behaviour policy's exploration parameter (subclasses that have one)."""
 
     # ------------------------------------------------------------------ persistence
+    def set_parameters(
+        self, load_path_or_dict, exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
+        """SB3's ``set_parameters``; also forgets the replay's cached target outputs."""
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        self.replay_buffer.clear_cache()
+
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Pickle the episode replay (SB3's off-policy convention), e.g. to resume training."""
         save_to_pkl(path, self.replay_buffer, self.verbose)
@@ -455,3 +492,14 @@ def _check_positive(**values: int) -> None:
     for name, value in values.items():
         if value <= 0:
             raise ValueError(f"{name} must be > 0, got {value}")
+
+
+def _episodes(train_freq: int | tuple[int, str]) -> int:
+    """``train_freq`` as a number of episodes: these learners update on whole episodes only."""
+    if isinstance(train_freq, tuple | list):
+        if len(train_freq) != 2 or train_freq[1] != "episode":
+            raise ValueError(f"train_freq must be an int or (n, 'episode'), got {train_freq!r}")
+        train_freq = train_freq[0]
+    if isinstance(train_freq, bool) or not isinstance(train_freq, int | np.integer) or train_freq <= 0:
+        raise ValueError(f"train_freq must be a positive number of episodes, got {train_freq!r}")
+    return int(train_freq)

@@ -8,6 +8,8 @@ delivery flags, global states) by name; the buffer stores and samples them like 
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -27,6 +29,7 @@ class EpisodeBatch(NamedTuple):
     mask: th.Tensor  # (B, T): the step exists
     extras: dict[str, th.Tensor]  # name -> (B, T, *shape)
     lengths: th.Tensor  # (B,)
+    indices: np.ndarray | None = None  # (B,): the episodes' slots in the buffer (None: not from one)
 
 
 def _core_fields(obs_dims: dict[str, int], n_agents: int) -> dict[str, FieldSpec]:
@@ -72,8 +75,18 @@ class EpisodeCollector:
         return episode
 
 
+@dataclass
+class _Cache:
+    version: np.ndarray  # (capacity,) the version each slot's values were computed at; -1: none
+    values: th.Tensor | None = None  # (capacity, max_length, *shape)
+
+
 class EpisodeReplayBuffer:
     """A ring buffer of whole episodes with registered extra per-step fields.
+
+    It also caches values derived from stored episodes (:meth:`cached`): the learner's target
+    network outputs stay valid until the next target copy, and an episode is sampled several
+    times between copies, so each is computed once per copy instead of once per sample.
 
     :param buffer_size: capacity in transitions, as in SB3 (``buffer_size // max_length`` episodes).
     :param max_length: the longest possible episode (the maze's ``episode_limit``).
@@ -102,6 +115,11 @@ class EpisodeReplayBuffer:
         self.lengths = np.zeros(self.capacity, dtype=np.int64)
         self.pos = 0
         self.full = False
+        self._caches: dict[str, _Cache] = {}
+
+    def __getstate__(self) -> dict:
+        # caches are derived (and tied to one network's weights): never saved with the replay
+        return {**self.__dict__, "_caches": {}}
 
     def new_collector(self, n_envs: int) -> EpisodeCollector:
         return EpisodeCollector(n_envs, self.max_length, self.fields)
@@ -117,6 +135,8 @@ class EpisodeReplayBuffer:
             array[self.pos] = 0
             array[self.pos, : length + 1] = episode[name][: length + 1]
         self.lengths[self.pos] = length
+        for cache in self._caches.values():
+            cache.version[self.pos] = -1
         self.pos = (self.pos + 1) % self.capacity
         self.full = self.full or self.pos == 0
 
@@ -125,10 +145,11 @@ class EpisodeReplayBuffer:
             raise RuntimeError("cannot sample from an empty replay buffer")
         return self.get(rng.integers(len(self), size=batch_size))
 
-    def get(self, indices: np.ndarray) -> EpisodeBatch:
-        """The episodes at ``indices`` as a padded batch on the buffer's device."""
+    def get(self, indices: np.ndarray, horizon: int | None = None) -> EpisodeBatch:
+        """The episodes at ``indices`` as a batch on the buffer's device, padded to ``horizon``
+        steps (default: the longest of them)."""
         lengths = self.lengths[indices]
-        horizon = int(lengths.max())
+        horizon = int(lengths.max()) if horizon is None else horizon
         steps = np.arange(horizon)
 
         def tensor(name: str, length: int) -> th.Tensor:
@@ -146,4 +167,29 @@ class EpisodeReplayBuffer:
             mask=mask,
             extras={name: tensor(name, horizon) for name in self.extra_names},
             lengths=th.as_tensor(lengths, device=self.device),
+            indices=np.asarray(indices),
         )
+
+    def cached(
+        self, name: str, batch: EpisodeBatch, version: int, compute: Callable[[EpisodeBatch], th.Tensor]
+    ) -> th.Tensor:
+        """Per-step values ``(B, T, ...)`` derived from the episodes of ``batch``, valid while
+        ``version`` stays the same: ``compute(episodes)`` runs only on the episodes not cached at
+        ``version`` (padded to ``max_length``), and must depend on nothing but them and what
+        ``version`` stands for. A batch not drawn from this buffer is computed directly."""
+        if batch.indices is None:
+            return compute(batch)
+        cache = self._caches.setdefault(name, _Cache(np.full(self.capacity, -1, dtype=np.int64)))
+        stale = np.unique(batch.indices[cache.version[batch.indices] != version])
+        if len(stale):
+            values = compute(self.get(stale, horizon=self.max_length))
+            if cache.values is None:
+                cache.values = values.new_zeros((self.capacity, *values.shape[1:]))
+            cache.values[th.as_tensor(stale, device=values.device)] = values
+            cache.version[stale] = version
+        assert cache.values is not None
+        return cache.values[th.as_tensor(batch.indices, device=cache.values.device), : batch.mask.shape[1]]
+
+    def clear_cache(self) -> None:
+        """Forget every cached value (e.g. the networks were replaced)."""
+        self._caches.clear()

@@ -56,21 +56,39 @@ class CNet(nn.Module):
 
     def forward(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor] | None = None) -> CNetOutput:
         features, new_state = self.lstm(obs, state)
+        return self._heads(features, new_state)
+
+    def step(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
+        """One time step, ``obs`` ``(B, d)`` and ``state`` each ``(B, hidden)``; outputs without the
+        time axis. Same maths as :meth:`forward` with ``T = 1``, through the LSTM cell kernel, which
+        costs a third of a one-step ``nn.LSTM`` call on the CPU (the rollout takes one per step)."""
+        h, c = self.cell(obs, state)
+        return self._heads(h, (h, c))
+
+    def cell(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
+        """The LSTM's ``(h, c)`` after one step of ``obs`` ``(B, d)`` from ``state``."""
+        lstm = self.lstm
+        return th.lstm_cell(
+            obs, state, lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
+        )
+
+    def _heads(self, features: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
         hidden = self.trunk(features)
         advantage = self.advantage(hidden)
         q_values = self.value(hidden) + advantage - advantage.mean(dim=-1, keepdim=True)
-        return CNetOutput(q_values, self.message(hidden).squeeze(-1), new_state, features)
+        return CNetOutput(q_values, self.message(hidden).squeeze(-1), state, features)
 
     def states_along(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """LSTM ``(h, c)`` after each step of ``obs`` ``(T, B, d)``, each ``(T, B, hidden)``, from a zero
         state: the points from which OBL's fictitious continuations branch off (``nn.LSTM`` returns
-        only the last cell state, so this steps through time)."""
-        state, hs, cs = None, [], []
+        only the last cell state, so this steps the cell through time)."""
+        zeros = obs.new_zeros(obs.shape[1], self.lstm.hidden_size)
+        state, hs, cs = (zeros, zeros), [], []
         for t in range(obs.shape[0]):
-            _, state = self.lstm(obs[t : t + 1], state)
+            state = self.cell(obs[t], state)
             hs.append(state[0])
             cs.append(state[1])
-        return th.cat(hs), th.cat(cs)
+        return th.stack(hs), th.stack(cs)
 
 
 class MlpLstmPolicy(BasePolicy):
@@ -118,9 +136,9 @@ class MlpLstmPolicy(BasePolicy):
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.requires_grad_(False)
         self.q_net_target.train(False)
-        # foreach: one fused kernel per step instead of one per tensor (3x cheaper on CPU here)
+        # fused: Adam's whole step in one kernel, 2.7x cheaper than foreach on this CPU (0.46 ms)
         optimizer_kwargs = (
-            {"foreach": True, **self.optimizer_kwargs}
+            {"fused": True, **self.optimizer_kwargs}
             if optimizer_class is th.optim.Adam
             else self.optimizer_kwargs
         )
@@ -172,11 +190,11 @@ class MlpLstmPolicy(BasePolicy):
             state = LSTMStates(state.h * keep, state.c * keep)
         q_values, messages, hs, cs = {}, {}, [], []
         for k, agent in enumerate(AGENTS):
-            out = self.q_net[agent](obs[agent].float().unsqueeze(0), (state.h[k : k + 1], state.c[k : k + 1]))
-            q_values[agent], messages[agent] = out.q_values[0], out.message[0]
+            out = self.q_net[agent].step(obs[agent].float(), (state.h[k], state.c[k]))
+            q_values[agent], messages[agent] = out.q_values, out.message
             hs.append(out.state[0])
             cs.append(out.state[1])
-        return q_values, messages, LSTMStates(th.cat(hs), th.cat(cs))
+        return q_values, messages, LSTMStates(th.stack(hs), th.stack(cs))
 
     def probabilities(self, q_values: th.Tensor) -> th.Tensor:
         """The policy's distribution over actions: softmax of Q over the temperature."""

@@ -12,10 +12,11 @@ from sb3_ctd.belief import (
     fictitious_states_for_sender,
     receiver_belief_init,
     receiver_belief_step,
+    sample_categorical,
 )
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
-from sb3_ctd.common.policies import AGENTS, LSTMStates
+from sb3_ctd.common.policies import AGENTS
 from sb3_ctd.envs.core import Maze, MazeState
 from sb3_ctd.mi import mi_reward_table
 
@@ -81,11 +82,10 @@ class OBL(RecurrentMultiAgentAlgorithm):
         extras: dict[str, np.ndarray] = {}
         for maze, idx in _group_by_maze(mazes):
             part = MazeState(*(field[idx] for field in real))
-            for k in range(len(AGENTS)):
-                for name, value in self._fictitious_steps(maze, k, part, context, idx).items():
-                    if name not in extras:
-                        extras[name] = np.zeros((n_envs, *value.shape[1:]), dtype=value.dtype)
-                    extras[name][idx] = value
+            for name, value in self._fictitious_steps(maze, part, context, idx).items():
+                if name not in extras:
+                    extras[name] = np.zeros((n_envs, *value.shape[1:]), dtype=value.dtype)
+                extras[name][idx] = value
             self._advance_belief(maze, part, context.actions[idx], idx)
         return extras
 
@@ -104,57 +104,75 @@ class OBL(RecurrentMultiAgentAlgorithm):
         b["sender_action_prev"][idx] = actions[:, 0]
 
     def _fictitious_steps(
-        self, maze: Maze, k: int, real: MazeState, context: StepContext, idx: np.ndarray
+        self, maze: Maze, real: MazeState, context: StepContext, idx: np.ndarray
     ) -> dict[str, np.ndarray]:
-        """Two fictitious steps from agent k's belief; agent k's observations, rewards, ends and MI."""
-        learner, partner = AGENTS[k], AGENTS[1 - k]
+        """Two fictitious steps from each agent's belief; that agent's observations, rewards, ends, MI.
+
+        Both learners' continuations advance together, so that each network reads the fictitious
+        observations it is given at one step in one call (four calls a step instead of six).
+        """
+        n = len(idx)
         b = self._belief
-        if learner == "receiver":
-            fict, _, _ = fictitious_states_for_receiver(
-                maze, real, b["alpha"][idx], b["receiver_prev"][idx], self._rng
-            )
-        else:
-            fict, _, _ = fictitious_states_for_sender(
+        fict = [
+            fictitious_states_for_sender(
                 maze, real, b["sender_prev"][idx], b["sender_action_prev"][idx], self._rng
+            )[0],
+            fictitious_states_for_receiver(maze, real, b["alpha"][idx], b["receiver_prev"][idx], self._rng)[
+                0
+            ],
+        ]
+        rows = th.as_tensor(idx, device=self.device)
+        before = [(context.state_before.h[j, rows], context.state_before.c[j, rows]) for j in range(2)]
+        after = [(context.state_after.h[j, rows], context.state_after.c[j, rows]) for j in range(2)]
+        # step 1: learner k's real action; its partner 1-k reads s'_t from its real state (one call
+        # per network: the sender is the receiver's partner and the other way round)
+        first, partner_state = [], []
+        for k in range(2):
+            q_p, state = self._agent_step(1 - k, _observation(maze, AGENTS[1 - k], fict[k]), before[1 - k])
+            partner_state.append(state)
+            first.append(
+                maze.step(
+                    fict[k], *_joint(k, context.actions[idx, k], self._sample(q_p)), self._rng.random(n)
+                )
             )
-        q_p, partner_state = self._agent_step(
-            1 - k, _observation(maze, partner, fict), context.state_before, idx
-        )
-        a_partner = self._sample(q_p)
-        first = maze.step(fict, *_joint(k, context.actions[idx, k], a_partner), self._rng.random(len(idx)))
-        obs_1 = _observation(maze, learner, first.state)
-        q_l, _ = self._agent_step(k, obs_1, context.state_after, idx)
-        q_p, _ = self._agent_step(1 - k, _observation(maze, partner, first.state), partner_state, None)
-        second = maze.step(
-            first.state, *_joint(k, self._sample(q_l), self._sample(q_p)), self._rng.random(len(idx))
-        )
+        # step 2: network j reads its learner's continuation (k = j, from the real state after o_t)
+        # and its partner's (k = 1 - j, from the state after s'_t), stacked into one batch
+        actions = [[None, None], [None, None]]  # [k][j]: agent j's action in learner k's continuation
+        for j in range(2):
+            obs = np.concatenate([_observation(maze, AGENTS[j], first[k].state) for k in (j, 1 - j)])
+            state = tuple(th.cat([a, p]) for a, p in zip(after[j], partner_state[1 - j]))
+            q, _ = self._agent_step(j, obs, state)
+            drawn = self._sample(q)
+            actions[j][j], actions[1 - j][j] = drawn[:n], drawn[n:]
         mi = self._mi_table(maze)
-        return {
-            f"fict_obs/{learner}": np.stack([obs_1, _observation(maze, learner, second.state)], axis=1),
-            f"fict_rewards/{learner}": np.stack([first.reward, second.reward], axis=1),
-            f"fict_dones/{learner}": np.stack(
-                [first.terminated | first.truncated, second.terminated | second.truncated], axis=1
-            ),
-            f"fict_mi/{learner}": np.stack(
-                [mi[fict.sender, fict.receiver], mi[first.state.sender, first.state.receiver]], axis=1
-            ),
-        }
+        extras: dict[str, np.ndarray] = {}
+        for k, learner in enumerate(AGENTS):
+            second = maze.step(first[k].state, *actions[k], self._rng.random(n))
+            extras[f"fict_obs/{learner}"] = np.stack(
+                [_observation(maze, learner, first[k].state), _observation(maze, learner, second.state)],
+                axis=1,
+            )
+            extras[f"fict_rewards/{learner}"] = np.stack([first[k].reward, second.reward], axis=1)
+            extras[f"fict_dones/{learner}"] = np.stack(
+                [first[k].terminated | first[k].truncated, second.terminated | second.truncated], axis=1
+            )
+            extras[f"fict_mi/{learner}"] = np.stack(
+                [mi[fict[k].sender, fict[k].receiver], mi[first[k].state.sender, first[k].state.receiver]],
+                axis=1,
+            )
+        return extras
 
     def _agent_step(
-        self, k: int, obs: np.ndarray, state: LSTMStates | tuple[th.Tensor, th.Tensor], idx: np.ndarray | None
+        self, k: int, obs: np.ndarray, state: tuple[th.Tensor, th.Tensor]
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
-        """Agent k's online Q-values after reading ``obs`` from a recurrent state (rows ``idx`` of a
-        both-agent :class:`LSTMStates`, or a single-agent ``(h, c)`` pair when ``idx`` is None)."""
-        if idx is not None:
-            rows = th.as_tensor(idx, device=self.device)
-            state = (state.h[k : k + 1, rows], state.c[k : k + 1, rows])
+        """Agent k's online Q-values and new recurrent state after reading ``obs`` from ``state``."""
         with th.no_grad():
-            out = self.policy.q_net[AGENTS[k]](th.as_tensor(obs, device=self.device)[None], state)
-        return out.q_values[0], out.state
+            out = self.policy.q_net[AGENTS[k]].step(th.as_tensor(obs, device=self.device), state)
+        return out.q_values, out.state
 
     def _sample(self, q_values: th.Tensor) -> np.ndarray:
         """One pi_1 action per row: Boltzmann over Q at the policy's temperature."""
-        return th.multinomial(self.policy.probabilities(q_values), 1).squeeze(-1).cpu().numpy()
+        return sample_categorical(self.policy.probabilities(q_values).cpu().numpy(), self._rng)
 
     def _mi_table(self, maze: Maze) -> np.ndarray:
         key = id(maze)
@@ -165,18 +183,26 @@ class OBL(RecurrentMultiAgentAlgorithm):
         return self._mi_tables[key]
 
     # ------------------------------------------------------------------ training: fictitious targets
-    def _td_targets(self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor) -> th.Tensor:
+    def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
+        """The bootstrap ``max_a Qhat(a | tau'_{t+2})`` of each step's fictitious continuation, ``(B, T)``:
+        the target LSTM run along the real history, then fed the two fictitious observations."""
         agent = AGENTS[agent_index]
         net = self.policy.q_net_target[agent]
         h, c = net.states_along(batch.observations[agent][:, :-1].transpose(0, 1))  # (T, B, H)
         horizon, n = h.shape[:2]
         fict = batch.extras[f"fict_obs/{agent}"].transpose(0, 1).reshape(horizon * n, 2, -1).transpose(0, 1)
         out = net(fict, (h.reshape(1, horizon * n, -1), c.reshape(1, horizon * n, -1)))
-        bootstrap = out.q_values[1].max(-1).values.reshape(horizon, n).transpose(0, 1)
+        return out.q_values[1].max(-1).values.reshape(horizon, n).transpose(0, 1)
+
+    def _td_targets(
+        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
+    ) -> th.Tensor:
+        """``G'_t = r'_t + gamma r'_{t+1} + gamma^2 bootstrap``; a fictitious terminal stops the sum."""
+        agent = AGENTS[agent_index]
         rewards = batch.extras[f"fict_rewards/{agent}"] + self.beta * batch.extras[f"fict_mi/{agent}"]
         alive = (~batch.extras[f"fict_dones/{agent}"]).float()
         g = self.gamma
-        return rewards[..., 0] + g * alive[..., 0] * (rewards[..., 1] + g * alive[..., 1] * bootstrap)
+        return rewards[..., 0] + g * alive[..., 0] * (rewards[..., 1] + g * alive[..., 1] * target_outputs)
 
 
 def _group_by_maze(mazes: list[Maze]) -> list[tuple[Maze, np.ndarray]]:
