@@ -92,6 +92,7 @@ BAD_CONFIGS = {
     "noise below 0": ("Booth.noise", lambda: Booth((7, 1), noise=-0.1)),
     "noise nan": ("Booth.noise", lambda: Booth((7, 1), noise=float("nan"))),
     "negative cost": ("Booth.cost", lambda: Booth((7, 1), cost=-0.4)),
+    "unknown cost rule": ("booth_cost_per", lambda: SPB(booth_cost_per="visit")),
     "nan cost": ("Booth.cost", lambda: Booth((7, 1), cost=float("nan"))),
     "infinite cost": ("Booth.cost", lambda: Booth((7, 1), cost=float("inf"))),
     "cost not a number": ("Booth.cost", lambda: Booth((7, 1), cost="high")),

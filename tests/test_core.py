@@ -147,16 +147,26 @@ def test_drop_rate_matches_noise_within_binomial_tolerance(noise):
     assert (out.state.token[out.delivered] == -1).all() and (out.state.token[~out.delivered] == 0).all()
 
 
-def test_cost_on_every_hint_on_a_costly_booth_live_or_not():
-    maze = Maze.from_config(PBMazeConfig.mpbmaze())
+def test_cost_on_every_step_on_a_costly_booth_live_or_not():
+    maze = Maze.from_config(PBMazeConfig.mpbmaze())  # booth_cost_per="step", the default
     for receiver_xy in ((0, 1), (2, 1)):  # live, not live
         out = step_all_actions(maze, (4, 1), receiver_xy)
-        assert out.reward.tolist() == [0, 0, 0, 0, 0, -0.4, -0.4]
+        assert out.reward.tolist() == pytest.approx([-0.4] * 7)  # whatever the action, LEFT off it too
+    assert (step_all_actions(maze, (3, 1), (0, 1)).reward == 0).all()  # next to it: free
     assert step_all_actions(maze, (4, 1), (0, 1)).delivered[[HINT_UP, HINT_DOWN]].all()
 
 
+def test_cost_per_hint_charges_only_hints_on_a_costly_booth_live_or_not():
+    maze = Maze.from_config(PBMazeConfig.mpbmaze(booth_cost_per="hint"))
+    for receiver_xy in ((0, 1), (2, 1)):  # live, not live
+        out = step_all_actions(maze, (4, 1), receiver_xy)
+        assert out.reward.tolist() == [0, 0, 0, 0, 0, -0.4, -0.4]
+
+
 def test_intermediate_reward_on_every_live_step():
-    maze = Maze.from_config(PBMazeConfig.mpbmaze(use_intermediate_reward=True, intermediate_reward=0.5))
+    maze = Maze.from_config(
+        PBMazeConfig.mpbmaze(use_intermediate_reward=True, intermediate_reward=0.5, booth_cost_per="hint")
+    )
     live = step_all_actions(maze, (4, 1), (0, 1))  # costly booth, live: decided before the moves
     assert live.reward.tolist() == pytest.approx([0.5, 0.5, 0.5, 0.5, 0.5, 0.1, 0.1])
     assert (step_all_actions(maze, (1, 1), (0, 1)).reward == 0.5).all()  # the perfect booth

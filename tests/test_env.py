@@ -130,8 +130,19 @@ def test_hint_sent_on_the_booths_is_delivered_even_if_the_receiver_steps_off():
     assert info["receiver_pos"] == (1, 1) and not info["channel_live"] and info["mi"] > 1
 
 
-def test_cost_on_every_hint_on_a_costly_booth():
+def test_cost_on_every_step_on_a_costly_booth():
     env = PBMazeEnv(PBMazeConfig.mpbmaze())
+    env.reset(seed=0)
+    assert env.step(np.array([RIGHT, NOOP]))[1] == 0  # onto the costly booth: decided before the move
+    assert env.step(np.array([NOOP, NOOP]))[1] == pytest.approx(-0.4)  # standing on it costs
+    _, reward, _, _, info = env.step(np.array([HINT_UP, LEFT]))
+    assert reward == pytest.approx(-0.4) and info["booth"] == "costly"
+    assert env.step(np.array([LEFT, NOOP]))[1] == pytest.approx(-0.4)  # the step off still pays
+    assert env.step(np.array([NOOP, NOOP]))[1] == 0
+
+
+def test_cost_on_every_hint_on_a_costly_booth():
+    env = PBMazeEnv(PBMazeConfig.mpbmaze(booth_cost_per="hint"))
     env.reset(seed=0)
     _, reward, _, _, info = env.step(np.array([RIGHT, NOOP]))  # onto the costly booth (4, 1)
     assert info["booth"] == "costly" and reward == 0 and not info["channel_live"]

@@ -19,12 +19,17 @@ ROWS = 3
 CORRIDOR = 1
 
 
+#: What a booth's cost is charged for (``PBMazeConfig.booth_cost_per``).
+BOOTH_COST_PER = ("step", "hint")
+
+
 @dataclass(frozen=True)
 class Booth:
     """A functional phone booth in the sender's room, connected to the receiver's booth.
 
     :param position: ``(x, y)`` cell in the sender's room (corridor, or an alcove in row 0 or 2).
-    :param cost: reward ``-cost`` for every HINT action taken on this booth (live channel or not).
+    :param cost: reward ``-cost`` for using this booth: on every step the sender stands on it, or
+        on every HINT taken on it (live channel or not), as ``PBMazeConfig.booth_cost_per`` says.
     :param noise: probability that a message sent on a live channel is dropped.
     :param name: name reported in ``info["booth"]`` and in evaluation metrics.
     """
@@ -85,6 +90,11 @@ class PBMazeConfig:
     :param use_intermediate_reward: reward ``intermediate_reward`` on every step taken with the
         sender on a functional booth and the receiver on its booth (the IR baselines).
     :param intermediate_reward: the size of that reward.
+    :param booth_cost_per: what a booth's ``cost`` is charged for: ``"step"`` (every step the
+        sender stands on the booth, the paper's "cost of using the booth") or ``"hint"`` (every HINT
+        taken on it, DESIGN.md's first rule). Under ``"hint"`` the cost is invisible to the MI reward
+        (uniform p(a)) and cancelled by the MI loss, which makes the sender hint whatever it costs,
+        so a costly booth is worth as much as a free one (``docs/results.md``, MPBMaze).
     :param episode_limit: steps before the episode is truncated.
     """
 
@@ -100,6 +110,7 @@ class PBMazeConfig:
     wrong_reward: float = -0.5
     use_intermediate_reward: bool = False
     intermediate_reward: float = 1.0
+    booth_cost_per: str = "step"
     episode_limit: int = 20
     _booth_names: tuple[str, ...] = field(init=False, repr=False, compare=False, default=())
 
@@ -129,6 +140,8 @@ class PBMazeConfig:
             set_(self, name, _as_float(getattr(self, name), name))
         set_(self, "reinit_decoys", bool(self.reinit_decoys))
         set_(self, "use_intermediate_reward", bool(self.use_intermediate_reward))
+        if self.booth_cost_per not in BOOTH_COST_PER:
+            raise ValueError(f"booth_cost_per must be one of {BOOTH_COST_PER}, got {self.booth_cost_per!r}")
         self._validate_geometry()
         names = tuple(b.name or f"booth{i}" for i, b in enumerate(self.booths))
         if len(set(names)) != len(names):

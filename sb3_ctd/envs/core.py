@@ -92,7 +92,7 @@ class Maze:
     sender_next: np.ndarray  # int [nS, 7]
     receiver_next: np.ndarray  # int [nR, 7]
     p_deliver: np.ndarray  # float [nS, nR, 7]: probability the action's token reaches the receiver
-    step_reward: np.ndarray  # float [nS, nR, 7]: -cost + intermediate reward (decided before moves)
+    step_reward: np.ndarray  # float [nS, nR, 7]: -booth cost + intermediate reward (decided before moves)
     exit_reward: np.ndarray  # float [nR, 2]: reward for entering cell r with goal g (0 if no exit)
     is_exit: np.ndarray  # bool [nR]
     live: np.ndarray  # bool [nS, nR]: sender on a functional booth, receiver on its booth
@@ -127,9 +127,10 @@ class Maze:
         live = on_booth[:, None] & receiver_on_booth[None, :]
         is_hint = ACTION_TOKEN != 0
         p_deliver = live[:, :, None] * is_hint[None, None, :] * (1.0 - noise)[:, None, None]
-        hint_cost = np.where(on_booth[:, None] & is_hint[None, :], cost[:, None], 0.0)
+        charged = is_hint if config.booth_cost_per == "hint" else np.ones(N_ACTIONS, dtype=bool)
+        booth_cost = np.where(on_booth[:, None] & charged[None, :], cost[:, None], 0.0)
         ir = config.intermediate_reward if config.use_intermediate_reward else 0.0
-        step_reward = -hint_cost[:, None, :] + ir * live[:, :, None]
+        step_reward = -booth_cost[:, None, :] + ir * live[:, :, None]
 
         is_exit = np.zeros(n_r, dtype=bool)
         exit_reward = np.zeros((n_r, 2))

@@ -1,8 +1,8 @@
 """``sb3-ctd experiment booths``: MI as a measure of channel capacity on MPBMaze (the paper's bar plots).
 
-MPBMaze has a perfect booth (two steps away), a costly one (one step, cost 0.4 a hint) and a noisy
-one (one step, noise x). For x in 0.1, 0.3 and 0.5, the sender's mean steps per episode on each
-booth under greedy play, for the task reward only, the intermediate reward (IR: rewards every
+MPBMaze has a perfect booth (two steps away), a costly one (one step, cost 0.4 a step on it, or a
+hint with ``--booth-cost-per hint``) and a noisy one (one step, noise x). For x in 0.1, 0.3 and
+0.5, the sender's mean steps per episode on each booth under greedy play, for the task reward only, the intermediate reward (IR: rewards every
 live step equally, so the nearer noisy booth wins) and the MI reward (CTDL: a noisier booth carries
 less information, so the perfect booth wins). All three learn with OBL.
 """
@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.config import BOOTH_COST_PER, PBMazeConfig
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
@@ -42,7 +42,7 @@ def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
             seed=seed,
             episodes=args.episodes,
             out=args.out / f"noise_{noise}" / algo / f"seed_{seed}",
-            env_kwargs={"noise": noise},
+            env_kwargs={"noise": noise, "booth_cost_per": args.booth_cost_per},
             n_envs=args.n_envs,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,
@@ -66,6 +66,12 @@ def main(argv: Sequence[str] | None = None) -> dict:
     add_common_arguments(parser, episodes=12_000, out="outputs/booths")
     parser.add_argument(
         "--noises", nargs="+", type=float, default=list(NOISES), help="noise of the noisy booth"
+    )
+    parser.add_argument(
+        "--booth-cost-per",
+        choices=BOOTH_COST_PER,
+        default="step",
+        help="charge the costly booth's cost per step on it (default) or per hint taken on it",
     )
     args = parser.parse_args(argv)
     apply_quick(args, episodes=200)
