@@ -2,9 +2,10 @@
 
 MPBMaze has a perfect booth (two steps away), a costly one (one step, cost 0.4 a step on it, or a
 hint with ``--booth-cost-per hint``) and a noisy one (one step, noise x). For x in 0.1, 0.3 and
-0.5, the sender's mean steps per episode on each booth under greedy play, for the task reward only, the intermediate reward (IR: rewards every
-live step equally, so the nearer noisy booth wins) and the MI reward (CTDL: a noisier booth carries
-less information, so the perfect booth wins). All three learn with OBL.
+0.5, the sender's mean steps per episode on each booth under greedy play, for the task reward
+only, the intermediate reward (IR: rewards every live step equally, so the nearer noisy booth
+wins) and the MI reward (CTDL: a noisier booth carries less information, so the perfect booth
+should win). All three learn with OBL.
 """
 
 from __future__ import annotations
