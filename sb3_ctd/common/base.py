@@ -14,9 +14,9 @@ Subclasses change the learner through a few hooks rather than by copying the loo
 Replay ratio: the paper updates once per environment step, which on a 2-core machine costs hours
 per seed. Here ``gradient_steps`` updates are done every ``train_freq`` *finished episodes* (SB3's
 names, counted in episodes over all ``n_envs`` environments stepped in lockstep). The default, one
-update of 32 episodes every 2 episodes, learns as much per second as one per episode (CTDL
-discovers the SPBMaze booth at 300-700 episodes instead of 220-280, in about the same wall time)
-and runs IQL at about 1 000 env steps/s on one core; ``docs/benchmarks.md`` has the figures.
+update of 32 episodes every 2 episodes, runs IQL at about 1 000 env steps/s on one core, 1.7x one
+update per episode, and CTDL still discovers the SPBMaze booth within 240-540 episodes (220-280
+at one per episode); ``docs/benchmarks.md`` has the figures.
 """
 
 from __future__ import annotations
