@@ -92,9 +92,9 @@ class PBMazeConfig:
     :param intermediate_reward: the size of that reward.
     :param booth_cost_per: what a booth's ``cost`` is charged for: ``"step"`` (every step the
         sender stands on the booth, the paper's "cost of using the booth") or ``"hint"`` (every HINT
-        taken on it, DESIGN.md's first rule). Under ``"hint"`` the cost is invisible to the MI reward
-        (uniform p(a)) and cancelled by the MI loss, which makes the sender hint whatever it costs,
-        so a costly booth is worth as much as a free one (``docs/results.md``, MPBMaze).
+        taken on it, DESIGN.md's first rule). Under ``"hint"`` a sender that does not hint uses a
+        costly booth for free, while the MI reward (uniform p(a)) still pays for standing on it
+        (``docs/results.md``, MPBMaze).
     :param episode_limit: steps before the episode is truncated.
     """
 

@@ -113,14 +113,13 @@ class OBL(RecurrentMultiAgentAlgorithm):
         """
         n = len(idx)
         b = self._belief
-        fict = [
-            fictitious_states_for_sender(
-                maze, real, b["sender_prev"][idx], b["sender_action_prev"][idx], self._rng
-            )[0],
-            fictitious_states_for_receiver(maze, real, b["alpha"][idx], b["receiver_prev"][idx], self._rng)[
-                0
-            ],
-        ]
+        for_sender, *_ = fictitious_states_for_sender(
+            maze, real, b["sender_prev"][idx], b["sender_action_prev"][idx], self._rng
+        )
+        for_receiver, *_ = fictitious_states_for_receiver(
+            maze, real, b["alpha"][idx], b["receiver_prev"][idx], self._rng
+        )
+        fict = [for_sender, for_receiver]  # s'_t for learner k, in AGENTS order
         rows = th.as_tensor(idx, device=self.device)
         before = [(context.state_before.h[j, rows], context.state_before.c[j, rows]) for j in range(2)]
         after = [(context.state_after.h[j, rows], context.state_after.c[j, rows]) for j in range(2)]
