@@ -1,13 +1,15 @@
 """Each experiment command end to end with --quick on a tiny budget: data, summary and figure."""
 
+import argparse
 import json
 
 import numpy as np
 import pytest
 
-from sb3_ctd.cli import main
+from sb3_ctd.cli import CLIError, main
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import Maze
+from sb3_ctd.experiments import runner
 from sb3_ctd.experiments.policy_at_booth import probe_sender_policy, shortest_path
 
 TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
@@ -60,6 +62,33 @@ def test_booths_experiment(tmp_path):
         visits = result["summary"][f"{reward}@0.5"]["mean_visits"]
         assert all(0 <= v <= 20 for v in visits.values())
         assert sum(visits.values()) <= 20
+
+
+def _booths_args(argv):
+    from sb3_ctd.experiments import booths
+
+    parser = argparse.ArgumentParser()
+    runner.add_common_arguments(parser, 1000, "out", booths.PAPER_REPLAY_RATIO)
+    parser.add_argument("--noises", nargs="+", type=float, default=[0.5])
+    parser.add_argument("--booth-cost-per", default="step")
+    args = parser.parse_args(argv)
+    runner.apply_quick(args, episodes=200)
+    return booths.jobs_for(args)
+
+
+def test_booths_runs_at_the_papers_replay_ratio_unless_told_otherwise():
+    (job,) = _booths_args(["--seeds", "1"])[:1]
+    assert job.hyperparams == {"train_freq": 1, "gradient_steps": 20}
+    assert "--hyperparams" in job.argv() and "gradient_steps=20" in job.argv()
+    (job,) = _booths_args(["--seeds", "1", "--hyperparams", "gradient_steps=4", "kappa=0"])[:1]
+    assert job.hyperparams == {"train_freq": 1, "gradient_steps": 4, "kappa": 0}
+    (job,) = _booths_args(["--seeds", "1", "--quick"])[:1]
+    assert job.hyperparams == {}  # smoke runs use the package's default ratio
+
+
+def test_experiment_hyperparams_must_be_key_value_pairs():
+    with pytest.raises(CLIError, match="--hyperparams"):
+        _booths_args(["--hyperparams", "gradient_steps"])
 
 
 def test_shortest_paths_to_the_booths():

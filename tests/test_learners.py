@@ -16,6 +16,7 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL
+from sb3_ctd.common.base import n_step_returns
 from sb3_ctd.common.policies import AGENTS
 from sb3_ctd.experiments.registry import make_env, make_model
 
@@ -137,6 +138,36 @@ def test_train_freq_updates_every_n_finished_episodes():
 def test_bad_train_freq_is_rejected(train_freq):
     with pytest.raises(ValueError, match="train_freq"):
         IQL("MlpLstmPolicy", spbmaze(), train_freq=train_freq)
+
+
+@pytest.mark.parametrize("n_steps", [1, 2, 3, 25])
+def test_n_step_returns_match_a_direct_sum_cut_at_the_end(n_steps):
+    rng = np.random.default_rng(n_steps)
+    lengths = [5, 3, 1]
+    horizon, gamma = max(lengths), 0.9
+    rewards = th.zeros(len(lengths), horizon)
+    dones = th.zeros(len(lengths), horizon, dtype=th.bool)
+    next_values = th.as_tensor(rng.normal(size=(len(lengths), horizon)), dtype=th.float32)
+    for b, length in enumerate(lengths):
+        rewards[b, :length] = th.as_tensor(rng.normal(size=length))
+        dones[b, length - 1] = True
+    got = n_step_returns(rewards, dones, next_values, gamma, n_steps)
+    for b, length in enumerate(lengths):
+        for t in range(length):
+            last = min(t + n_steps, length)  # the sum stops at the episode's end, bootstrapped before it
+            want = sum(gamma ** (i - t) * rewards[b, i] for i in range(t, last))
+            if t + n_steps < length:
+                want = want + gamma**n_steps * next_values[b, t + n_steps - 1]
+            assert got[b, t].item() == pytest.approx(float(want), abs=1e-5)
+    if n_steps == 1:
+        th.testing.assert_close(got, rewards + gamma * (~dones).float() * next_values)
+
+
+def test_n_steps_is_validated_and_obl_refuses_it():
+    with pytest.raises(ValueError, match="n_steps"):
+        IQL("MlpLstmPolicy", spbmaze(), n_steps=0)
+    with pytest.raises(ValueError, match="n_steps"):
+        OBL("MlpLstmPolicy", spbmaze(), n_steps=3)
 
 
 # ---------------------------------------------------------------------------- learning runs

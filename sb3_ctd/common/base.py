@@ -65,6 +65,27 @@ def masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
     return (values * mask).sum() / mask.sum().clamp_min(1.0)
 
 
+def n_step_returns(
+    rewards: th.Tensor, dones: th.Tensor, next_values: th.Tensor, gamma: float, n_steps: int
+) -> th.Tensor:
+    """``G_t = sum_{i<n} gamma^i r_{t+i} + gamma^n V(o_{t+n})``, cut at the episode's end, ``(B, T)``.
+
+    ``next_values[:, t]`` is ``V(o_{t+1})``; ``dones[:, t]`` says step t ended the episode (every
+    stored episode ends with one, so steps past it, padding included, never enter a sum).
+    """
+    batch, horizon = rewards.shape
+    pad = n_steps - 1
+    rewards = th.cat([rewards, rewards.new_zeros(batch, pad)], 1)
+    alive_after = th.cat([(~dones).to(rewards.dtype), rewards.new_zeros(batch, pad)], 1)
+    next_values = th.cat([next_values, next_values.new_zeros(batch, pad)], 1)
+    returns = th.zeros_like(rewards[:, :horizon])
+    alive = th.ones_like(returns)
+    for i in range(n_steps):
+        returns = returns + alive * gamma**i * rewards[:, i : i + horizon]
+        alive = alive * alive_after[:, i : i + horizon]
+    return returns + alive * gamma**n_steps * next_values[:, pad : pad + horizon]
+
+
 def reset_states(state: LSTMStates, episode_start: np.ndarray) -> LSTMStates:
     """Zero the recurrent state of the envs whose episode starts now."""
     keep = th.as_tensor(~np.asarray(episode_start, dtype=bool), dtype=state.h.dtype, device=state.h.device)
@@ -82,6 +103,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     :param learning_starts: uniformly random joint actions for this many env steps first.
     :param batch_size: episodes per gradient update.
     :param gamma: discount factor.
+    :param n_steps: length of the TD targets' reward sums (SB3's name; R2D2 uses 5, the paper 1).
+        Longer sums carry the exit's reward back without leaning on bootstrapped values that the
+        max inflates; with an epsilon-greedy behaviour they are biased towards its values.
     :param target_update_interval: copy the online networks to the targets every this many updates.
     :param train_freq: update every this many finished episodes (over all envs); an int, or SB3's
         ``(n, "episode")``.
@@ -111,6 +135,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         learning_starts: int = 1000,
         batch_size: int = 32,
         gamma: float = 0.99,
+        n_steps: int = 1,
         target_update_interval: int = 100,
         train_freq: int | tuple[int, str] = 2,
         gradient_steps: int = 1,
@@ -141,7 +166,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             supported_action_spaces=(spaces.MultiDiscrete,),
         )
         _check_positive(
-            buffer_size=buffer_size, batch_size=batch_size, target_update_interval=target_update_interval
+            buffer_size=buffer_size,
+            batch_size=batch_size,
+            target_update_interval=target_update_interval,
+            n_steps=n_steps,
         )
         train_freq = _episodes(train_freq)
         if gradient_steps < 0 or learning_starts < 0:
@@ -156,6 +184,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.learning_starts = learning_starts
         self.batch_size = batch_size
         self.gamma = gamma
+        self.n_steps = n_steps
         self.target_update_interval = target_update_interval
         self.train_freq = train_freq
         self.gradient_steps = gradient_steps
@@ -252,14 +281,15 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     def _td_targets(
         self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
     ) -> th.Tensor:
-        """Double-Q targets ``r_t + gamma * Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``.
+        """Double-Q targets ``r_t + gamma * Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``, or
+        their ``n_steps`` version (:func:`n_step_returns`).
 
         The time limit counts as terminal: the limit is part of the task and the recurrent agents
         can count steps, so bootstrapping past it would value steps that cannot happen.
         """
         best = q_online[:, 1:].argmax(-1, keepdim=True)
         next_value = target_outputs.gather(-1, best).squeeze(-1)
-        return self._rewards(batch) + self.gamma * (~batch.dones).float() * next_value
+        return n_step_returns(self._rewards(batch), batch.dones, next_value, self.gamma, self.n_steps)
 
     def _extra_losses(
         self, batch: EpisodeBatch, agent_index: int, output: CNetOutput

@@ -6,6 +6,14 @@ hint with ``--booth-cost-per hint``) and a noisy one (one step, noise x). For x 
 only, the intermediate reward (IR: rewards every live step equally, so the nearer noisy booth
 wins) and the MI reward (CTDL: a noisier booth carries less information, so the perfect booth
 should win). All three learn with OBL.
+
+Replay ratio: these runs update at the paper's ratio, one update per env step (20 per finished
+20-step episode), 40 times the package's default. At the default ratio the booth each seed
+settles on is the one its untrained network's greedy route happens to reach (seeds 0-3 at noise
+0.5: noisy, perfect, costly, costly, identical at 1 000 and 12 000 episodes): the sender commits
+(temperature 0.1) before its values have seen more than a few steps ahead, and the nearer booths
+look best over a short horizon. The choice is made within about 300 episodes and then kept, so
+1 000 episodes are the default (12 000 at the paper's ratio take about 2 hours per run here).
 """
 
 from __future__ import annotations
@@ -23,12 +31,15 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    job_hyperparams,
     run_jobs,
     write_results,
 )
 
 ENV_ID = "sb3_ctd/MPBMaze-v0"
 REWARDS = {"task": "obl", "IR": "obl_ir", "MI": "ctdl"}
+#: The paper's replay ratio: one update per env step of a 20-step episode.
+PAPER_REPLAY_RATIO = {"train_freq": 1, "gradient_steps": 20}
 NOISES = (0.1, 0.3, 0.5)
 #: The booth visits of a run: the mean over its last evaluations (this fraction of them).
 FINAL_FRACTION = 0.1
@@ -44,6 +55,7 @@ def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
             episodes=args.episodes,
             out=args.out / f"noise_{noise}" / algo / f"seed_{seed}",
             env_kwargs={"noise": noise, "booth_cost_per": args.booth_cost_per},
+            hyperparams=job_hyperparams(args),
             n_envs=args.n_envs,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,
@@ -64,7 +76,7 @@ def final_visits(job: TrainJob, booths: Sequence[str]) -> np.ndarray:
 
 def main(argv: Sequence[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="sb3-ctd experiment booths", description=__doc__.split("\n\n")[0])
-    add_common_arguments(parser, episodes=12_000, out="outputs/booths")
+    add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=PAPER_REPLAY_RATIO)
     parser.add_argument(
         "--noises", nargs="+", type=float, default=list(NOISES), help="noise of the noisy booth"
     )

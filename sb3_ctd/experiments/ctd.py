@@ -23,6 +23,7 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    job_hyperparams,
     run_jobs,
     write_results,
 )
@@ -74,6 +75,7 @@ def jobs_for(args: argparse.Namespace, labels: Sequence[str], env_id: str = ENV_
             seed=seed,
             episodes=args.episodes if label == "CTDL" else baseline_episodes,
             out=args.out / ALGORITHMS[label] / f"seed_{seed}",
+            hyperparams=job_hyperparams(args),
             n_envs=args.n_envs,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,

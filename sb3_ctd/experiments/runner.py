@@ -111,15 +111,20 @@ def _report(done: int, total: int, job: TrainJob, start: float) -> None:
     )
 
 
-def add_common_arguments(parser: argparse.ArgumentParser, episodes: int, out: str) -> None:
-    """The options every experiment takes."""
+def add_common_arguments(
+    parser: argparse.ArgumentParser, episodes: int, out: str, hyperparams: dict[str, Any] | None = None
+) -> None:
+    """The options every experiment takes; ``hyperparams`` are the experiment's own defaults for
+    every run (``--hyperparams`` adds to and overrides them)."""
     parser.add_argument(
         "--episodes", type=int, default=episodes, help=f"training episodes per run (default {episodes})"
     )
     parser.add_argument("--seeds", type=int, default=4, help="seeds per setting (default 4, the paper's)")
     parser.add_argument("--out", type=Path, default=Path(out), help=f"output directory (default {out})")
     parser.add_argument(
-        "--quick", action="store_true", help="a few-minute smoke preset: few episodes, 2 seeds"
+        "--quick",
+        action="store_true",
+        help="a few-minute smoke preset: few episodes, 2 seeds, the default replay ratio",
     )
     parser.add_argument(
         "--workers", type=int, default=None, help="parallel processes (default: one per core)"
@@ -130,11 +135,28 @@ def add_common_arguments(parser: argparse.ArgumentParser, episodes: int, out: st
     parser.add_argument("--eval-freq", type=int, default=20, help="evaluate every E episodes (default 20)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation (default 20)")
     parser.add_argument("--n-envs", type=int, default=8, help="envs per run, stepped in lockstep (default 8)")
+    shown = " ".join(f"{k}={json.dumps(v)}" for k, v in (hyperparams or {}).items()) or "none"
+    parser.add_argument(
+        "--hyperparams",
+        nargs="*",
+        metavar="K=V",
+        help=f"hyper-parameters of every run, e.g. gradient_steps=4 (this experiment's defaults: {shown})",
+    )
+    parser.set_defaults(default_hyperparams=dict(hyperparams or {}))
+
+
+def job_hyperparams(args: argparse.Namespace) -> dict[str, Any]:
+    """The hyper-parameters of every run: the experiment's defaults, then ``--hyperparams``."""
+    from sb3_ctd.cli import parse_kwargs  # the CLI imports the experiments: import it late
+
+    return {**args.default_hyperparams, **parse_kwargs(args.hyperparams, "--hyperparams")}
 
 
 def apply_quick(args: argparse.Namespace, episodes: int, seeds: int = 2) -> None:
-    """The ``--quick`` preset: a short budget for smoke runs (explicit options still win)."""
+    """The ``--quick`` preset: a short budget for smoke runs, at the package's default replay ratio
+    rather than an experiment's own (explicit options still win)."""
     if args.quick:
+        args.default_hyperparams = {}
         args.episodes = min(args.episodes, episodes)
         args.seeds = min(args.seeds, seeds)
         args.eval_freq = max(1, min(args.eval_freq, args.episodes // 5))

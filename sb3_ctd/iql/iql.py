@@ -18,9 +18,19 @@ class IQL(RecurrentMultiAgentAlgorithm):
     reward baseline) is IQL on a maze with ``use_intermediate_reward=True``, e.g.
     ``gym.make("sb3_ctd/SPBMaze-v0", use_intermediate_reward=True)``; in the CLI it is ``iql_ir``.
 
+    Its targets are ``n_steps = 20`` step returns by default: Monte-Carlo returns within PBMaze's
+    20-step episodes, not the paper's one-step targets (``n_steps=1`` restores them). With one-step
+    targets and this package's replay ratio (one update every 2 episodes, the paper's is one per
+    env step), the receiver, which cannot read the goal, sees every action worth ~0.25: the max in
+    each bootstrap then inflates waiting above exiting (Q ~0.31 for all actions) and the greedy
+    receiver stops leaving by an exit (3 seeds x 5 000 episodes: left in 1 of 3). Monte-Carlo
+    targets have no bootstrapped max: it leaves in 5 of 5, as the paper's IQL does (return 0.25);
+    ``docs/results.md`` has the curves.
+
     :param exploration_initial_eps: epsilon once ``learning_starts`` steps of random play are over.
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step (the paper: 1e-5).
+    :param n_steps: length of the TD targets' reward sums (20: Monte-Carlo within an episode).
     :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
     """
 
@@ -32,6 +42,7 @@ class IQL(RecurrentMultiAgentAlgorithm):
         exploration_final_eps: float = 0.1,
         exploration_decay: float = 1e-5,
         temperature: float = 1.0,
+        n_steps: int = 20,
         **kwargs: Any,
     ):
         for name, eps in (
@@ -45,7 +56,7 @@ class IQL(RecurrentMultiAgentAlgorithm):
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_decay = exploration_decay
-        super().__init__(policy, env, temperature=temperature, **kwargs)
+        super().__init__(policy, env, temperature=temperature, n_steps=n_steps, **kwargs)
 
     @property
     def exploration_rate(self) -> float:

@@ -46,6 +46,8 @@ class OBL(RecurrentMultiAgentAlgorithm):
     """
 
     def __init__(self, policy, env, temperature: float = 0.1, **kwargs: Any):
+        if kwargs.get("n_steps", 1) != 1:
+            raise ValueError("OBL's targets are its fictitious two-step returns: n_steps must be 1")
         super().__init__(policy, env, temperature=temperature, **kwargs)
 
     def _setup_model(self) -> None:
