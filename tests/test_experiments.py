@@ -46,7 +46,9 @@ def test_policy_at_booth_experiment_reuses_runs(tmp_path):
     assert main(args) == 0  # finished runs are not retrained
     assert (out / "ctdl" / "seed_0" / "model.zip").stat().st_mtime == first
     _png(out / "policy_at_booth.png")
-    summary = json.loads((out / "policy_at_booth.json").read_text())["summary"]
+    result = json.loads((out / "policy_at_booth.json").read_text())
+    assert result["command"].startswith("sb3-ctd experiment policy-at-booth --quick")
+    summary = result["summary"]
     for label in ("CTDL", "OBL+IR"):
         assert sum(summary[label]["mean"]) == pytest.approx(1.0, abs=1e-5)
         assert set(summary[label]["per_seed"]["0"]) == {"up", "down"}
@@ -57,6 +59,7 @@ def test_booths_experiment(tmp_path):
     assert main(["experiment", "booths", *TINY, "--noises", "0.5", "--out", str(out)]) == 0
     _png(out / "booths.png")
     result = json.loads((out / "booths.json").read_text())
+    assert result["command"].startswith("sb3-ctd experiment booths --quick")
     assert result["booths"] == ["perfect", "costly", "noisy"]
     for reward in ("task", "IR", "MI"):
         visits = result["summary"][f"{reward}@0.5"]["mean_visits"]

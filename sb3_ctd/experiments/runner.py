@@ -180,13 +180,15 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 def experiment_record(
-    args: argparse.Namespace, argv: Sequence[str] | None, wall_time: float
+    args: argparse.Namespace, argv: Sequence[str] | None, wall_time: float, name: str
 ) -> dict[str, Any]:
-    """What every result file records: the command, the seeds, the package version and the wall time."""
+    """What every result file records: the command (``name`` is the experiment's), the seeds, the
+    package version and the wall time."""
     from sb3_ctd import __version__
 
+    words = argv if argv is not None else sys.argv[1:]
     return {
-        "command": " ".join(["sb3-ctd", "experiment", *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join(["sb3-ctd", "experiment", name.replace("_", "-"), *words]),
         "seeds": list(range(args.seeds)),
         "episodes": args.episodes,
         "version": __version__,
@@ -203,7 +205,7 @@ def write_results(
     data: dict[str, Any],
 ) -> dict[str, Any]:
     """Write ``OUT/<name>.json`` (the record of the command, then ``data``) beside the figure."""
-    result = {**experiment_record(args, argv, time.perf_counter() - start), **data}
+    result = {**experiment_record(args, argv, time.perf_counter() - start, name), **data}
     path = args.out / f"{name}.json"
     write_json(path, result)
     print(f"wrote {figure} and {path}")
