@@ -8,12 +8,13 @@ wins) and the MI reward (CTDL: a noisier booth carries less information, so the 
 should win). All three learn with OBL.
 
 Replay ratio: these runs update at the paper's ratio, one update per env step (20 per finished
-20-step episode), 40 times the package's default. At the default ratio the booth each seed
-settles on is the one its untrained network's greedy route happens to reach (seeds 0-3 at noise
-0.5: noisy, perfect, costly, costly, identical at 1 000 and 12 000 episodes): the sender commits
-(temperature 0.1) before its values have seen more than a few steps ahead, and the nearer booths
-look best over a short horizon. The choice is made within about 300 episodes and then kept, so
-1 000 episodes are the default (12 000 at the paper's ratio take about 2 hours per run here).
+20-step episode), 40 times the package's default. At the default ratio each seed's booth is
+fixed early (seeds 0-3 at noise 0.5: noisy, perfect, costly, costly, the same at 1 000 and
+12 000 episodes; seeds 0 and 1 keep the booth their untrained greedy route reaches): the sender
+commits (temperature 0.1) before its values see more than a few steps ahead, and over a short
+horizon the nearer booths look best. At the paper's ratio the MI reward picks the perfect booth in 3
+of those 4 seeds by episode 500, and no seed changed booth after that, so 1 000 episodes are the
+default (12 000 at the paper's ratio would take about 2 hours per run here).
 """
 
 from __future__ import annotations
