@@ -24,7 +24,7 @@ class IQL(RecurrentMultiAgentAlgorithm):
     env step), the receiver, which cannot read the goal, sees every action worth ~0.25: the max in
     each bootstrap then inflates waiting above exiting (Q ~0.31 for all actions) and the greedy
     receiver stops leaving by an exit (3 seeds x 5 000 episodes: left in 1 of 3). Monte-Carlo
-    targets have no bootstrapped max: it leaves in 5 of 5, as the paper's IQL does (return 0.25);
+    targets have no bootstrapped max: it leaves in 6 of 6 seeds, as the paper's IQL does (return 0.25);
     ``docs/results.md`` has the curves.
 
     :param exploration_initial_eps: epsilon once ``learning_starts`` steps of random play are over.
