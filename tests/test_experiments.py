@@ -1,6 +1,5 @@
 """Each experiment command end to end with --quick on a tiny budget: data, summary and figure."""
 
-import argparse
 import json
 
 import numpy as np
@@ -9,7 +8,6 @@ import pytest
 from sb3_ctd.cli import CLIError, main
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import Maze
-from sb3_ctd.experiments import runner
 from sb3_ctd.experiments.policy_at_booth import probe_sender_policy, shortest_path
 
 TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
@@ -70,13 +68,7 @@ def test_booths_experiment(tmp_path):
 def _booths_args(argv):
     from sb3_ctd.experiments import booths
 
-    parser = argparse.ArgumentParser()
-    runner.add_common_arguments(parser, 1000, "out", booths.PAPER_REPLAY_RATIO)
-    parser.add_argument("--noises", nargs="+", type=float, default=[0.5])
-    parser.add_argument("--booth-cost-per", default="step")
-    args = parser.parse_args(argv)
-    runner.apply_quick(args, episodes=200)
-    return booths.jobs_for(args)
+    return booths.jobs_for(booths.parse_args(argv))
 
 
 def test_booths_runs_at_the_papers_replay_ratio_unless_told_otherwise():

@@ -75,7 +75,7 @@ def final_visits(job: TrainJob, booths: Sequence[str]) -> np.ndarray:
     return np.array([np.mean([row[f"booth_visits/{b}"] for row in last]) for b in booths])
 
 
-def main(argv: Sequence[str] | None = None) -> dict:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-ctd experiment booths", description=__doc__.split("\n\n")[0])
     add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=PAPER_REPLAY_RATIO)
     parser.add_argument(
@@ -87,8 +87,17 @@ def main(argv: Sequence[str] | None = None) -> dict:
         default="step",
         help="charge the costly booth's cost per step on it (default) or per hint taken on it",
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
+    args = build_parser().parse_args(argv)
     apply_quick(args, episodes=200)
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    args = parse_args(argv)
     start = time.perf_counter()
     jobs = jobs_for(args)
     run_jobs(jobs, args.workers, args.ray)
