@@ -81,6 +81,19 @@ def test_booths_runs_at_the_papers_replay_ratio_unless_told_otherwise():
     assert job.hyperparams == {}  # smoke runs use the package's default ratio
 
 
+def test_booths_runs_only_the_rewards_asked_for():
+    jobs = _booths_args(["--seeds", "2", "--noises", "0.1", "0.5", "--rewards", "MI"])
+    assert [(j.label, j.algo, j.seed) for j in jobs] == [
+        ("MI@0.1", "ctdl", 0),
+        ("MI@0.1", "ctdl", 1),
+        ("MI@0.5", "ctdl", 0),
+        ("MI@0.5", "ctdl", 1),
+    ]
+    assert len(_booths_args(["--seeds", "1", "--noises", "0.5"])) == 3  # task, IR and MI by default
+    with pytest.raises(SystemExit):
+        _booths_args(["--rewards", "mi"])
+
+
 def test_experiment_hyperparams_must_be_key_value_pairs():
     with pytest.raises(CLIError, match="--hyperparams"):
         _booths_args(["--hyperparams", "gradient_steps"])

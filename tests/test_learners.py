@@ -70,6 +70,38 @@ def test_epsilon_greedy_actions_follow_the_rate():
     assert np.mean(model._select_actions(q) != greedy) == pytest.approx(6 / 7, abs=0.02)
 
 
+def test_obl_behaviour_is_pure_boltzmann_by_default_with_no_exploration_draws():
+    """Without epsilon the behaviour draws exactly what pi_1 draws (the CTD results stay reproducible)."""
+    model = OBL("MlpLstmPolicy", spbmaze(), seed=0)
+    assert model.exploration_rate == 0.0
+    q = {a: th.randn(50, 7) for a in AGENTS}
+    state = model._rng.bit_generator.state
+    pure = model._exploit_actions(q)
+    model._rng.bit_generator.state = state
+    np.testing.assert_array_equal(model._select_actions(q), pure)
+
+
+def test_obl_epsilon_mixes_uniform_play_into_its_boltzmann_behaviour():
+    eps = {"exploration_initial_eps": 0.5, "exploration_final_eps": 0.2, "exploration_decay": 1e-4}
+    model = OBL("MlpLstmPolicy", spbmaze(), seed=0, temperature=1e-3, **eps)  # pi_1 ~ greedy
+    q = {a: th.randn(5000, 7) for a in AGENTS}
+    greedy = np.stack([q[a].argmax(-1).numpy() for a in AGENTS], axis=1)
+    for steps, rate in [(1000, 0.5), (2000, 0.4), (10**6, 0.2)]:
+        model.num_timesteps = steps
+        assert model.exploration_rate == pytest.approx(rate)
+        assert np.mean(model._select_actions(q) != greedy) == pytest.approx(rate * 6 / 7, abs=0.02)
+
+
+@pytest.mark.parametrize("cls", [IQL, OBL, CTDL])
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"exploration_initial_eps": 1.5}, {"exploration_final_eps": -0.1}, {"exploration_decay": -1e-5}],
+)
+def test_bad_exploration_settings_are_clear_errors(cls, kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        cls("MlpLstmPolicy", spbmaze(), **kwargs)
+
+
 def test_warm_up_actions_are_uniform_whatever_q_says():
     model = IQL("MlpLstmPolicy", make_env("SPBMaze-v0", 4, seed=0), seed=0, learning_starts=10**6)
     with th.no_grad():  # make one action overwhelmingly greedy: warm-up must ignore it

@@ -4,7 +4,8 @@ Subclasses change the learner through a few hooks rather than by copying the loo
 
 - :meth:`_extra_fields` registers per-step fields stored with each episode (``mi_table``, ...);
 - :meth:`_step_extras` fills them at rollout time, from the env's ``info`` or its state;
-- :meth:`_select_actions` is the behaviour policy (Boltzmann here, epsilon-greedy in IQL);
+- :meth:`_exploit_actions` is the policy the behaviour mixes with epsilon-uniform play
+  (Boltzmann here, greedy in IQL);
 - :meth:`_rewards` shapes the stored task reward at training time (``beta * mi`` in CTDL);
 - :meth:`_target_outputs` is what the target network says of each stored step (cached per
   episode until the next target copy), :meth:`_td_targets` turns it into the TD targets
@@ -115,6 +116,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     :param gradient_steps: gradient updates each time (the replay ratio is
         ``gradient_steps / train_freq`` updates of ``batch_size`` episodes per new episode).
     :param temperature: Boltzmann temperature of the policy's distribution.
+    :param exploration_initial_eps: after the ``learning_starts`` steps of random play, each agent
+        acts uniformly at random with probability epsilon, starting here, and otherwise follows
+        :meth:`_exploit_actions`. 0 (the default) keeps the behaviour policy pure.
+    :param exploration_final_eps: the floor of epsilon.
+    :param exploration_decay: epsilon falls by this much per env step.
     :param max_grad_norm: gradient clipping.
     :param beta: weight of the MI reward ``beta * I(A^1; O^2)`` (uniform p(a)) added to every reward.
     :param kappa: weight of the MI loss ``-kappa * I(A^1; O^2; pi_theta)`` on the sender, with
@@ -143,6 +149,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         train_freq: int | tuple[int, str] = 2,
         gradient_steps: int = 1,
         temperature: float = 1.0,
+        exploration_initial_eps: float = 0.0,
+        exploration_final_eps: float = 0.0,
+        exploration_decay: float = 0.0,
         max_grad_norm: float = 10.0,
         beta: float = 0.0,
         kappa: float = 0.0,
@@ -179,6 +188,14 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             raise ValueError("gradient_steps and learning_starts must be >= 0")
         if temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
+        for name, eps in (
+            ("exploration_initial_eps", exploration_initial_eps),
+            ("exploration_final_eps", exploration_final_eps),
+        ):
+            if not 0.0 <= eps <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {eps}")
+        if exploration_decay < 0:
+            raise ValueError(f"exploration_decay must be >= 0, got {exploration_decay}")
         for name, coef in (("beta", beta), ("kappa", kappa), ("alpha", alpha)):
             if not np.isfinite(coef) or coef < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {coef}")
@@ -193,6 +210,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.gradient_steps = gradient_steps
         self._episodes_since_train = 0
         self.temperature = temperature
+        self.exploration_initial_eps = exploration_initial_eps
+        self.exploration_final_eps = exploration_final_eps
+        self.exploration_decay = exploration_decay
         self.max_grad_norm = max_grad_norm
         self.maze_config: PBMazeConfig | None = self._env_config() if self.env is not None else None
         self._algorithm = type(self).__name__  # saved with the model: load() checks it
@@ -261,10 +281,27 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             "mi_table": np.stack([info["mi_table"] for info in infos]),
         }
 
-    def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
-        """Behaviour policy: sample each agent's action from softmax(Q / temperature)."""
+    @property
+    def exploration_rate(self) -> float:
+        """Epsilon now: linear decay per env step after the random warm-up, down to the floor."""
+        steps = max(0, self.num_timesteps - self.learning_starts)
+        return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
+
+    def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
+        """The policy the behaviour follows when it does not explore: softmax(Q / temperature)."""
         probs = th.stack([self.policy.probabilities(q_values[a]) for a in AGENTS], dim=1)
         return sample_categorical(probs.cpu().numpy(), self._rng)
+
+    def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
+        """Behaviour policy: :meth:`_exploit_actions`, each agent's action replaced by a uniform one
+        with probability :attr:`exploration_rate` (no draws at all when it is 0)."""
+        actions = self._exploit_actions(q_values)
+        epsilon = self.exploration_rate
+        if epsilon == 0.0:
+            return actions
+        explore = self._rng.random(actions.shape) < epsilon
+        random_actions = self._rng.integers(0, self.action_space.nvec, size=actions.shape)
+        return np.where(explore, random_actions, actions)
 
     def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
         """The training reward of each stored step: the env's reward plus the MI reward."""
@@ -448,14 +485,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
         if self._delivery_window:
             self.logger.record("rollout/delivery_rate", float(np.mean(self._delivery_window)))
-        self._record_exploration()
+        self.logger.record("rollout/exploration_rate", self.exploration_rate)
         self.logger.record("time/fps", fps)
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(step=self.num_timesteps)
-
-    def _record_exploration(self) -> None:
-        """Log the behaviour policy's exploration parameter (subclasses that have one)."""
 
     # ------------------------------------------------------------------ persistence
     def set_parameters(

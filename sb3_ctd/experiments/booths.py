@@ -63,6 +63,7 @@ def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
         )
         for noise in args.noises
         for reward, algo in REWARDS.items()
+        if reward in args.rewards
         for seed in range(args.seeds)
     ]
 
@@ -80,6 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=PAPER_REPLAY_RATIO)
     parser.add_argument(
         "--noises", nargs="+", type=float, default=list(NOISES), help="noise of the noisy booth"
+    )
+    parser.add_argument(
+        "--rewards",
+        nargs="+",
+        choices=list(REWARDS),
+        default=list(REWARDS),
+        help="which rewards to run (default all: task, IR, MI)",
     )
     parser.add_argument(
         "--booth-cost-per",
@@ -106,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     summary: dict[str, dict] = {}
     for ax, noise in zip(axes[0], args.noises):
         series = {}
-        for reward in REWARDS:
+        for reward in (r for r in REWARDS if r in args.rewards):
             runs = [j for j in jobs if j.label == f"{reward}@{noise}"]
             visits = np.array([final_visits(j, booths) for j in runs])
             series[reward] = visits

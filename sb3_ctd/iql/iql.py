@@ -27,8 +27,9 @@ class IQL(RecurrentMultiAgentAlgorithm):
     targets have no bootstrapped max: it leaves in 6 of 6 seeds, as the paper's IQL does (return 0.25);
     ``docs/results.md`` has the curves.
 
-    :param exploration_initial_eps: epsilon once ``learning_starts`` steps of random play are over.
-    :param exploration_final_eps: the floor of epsilon.
+    :param exploration_initial_eps: epsilon once ``learning_starts`` steps of random play are over
+        (the paper: 1.0).
+    :param exploration_final_eps: the floor of epsilon (the paper: 0.1).
     :param exploration_decay: epsilon falls by this much per env step (the paper: 1e-5).
     :param n_steps: length of the TD targets' reward sums (20: Monte-Carlo within an episode).
     :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
@@ -41,35 +42,19 @@ class IQL(RecurrentMultiAgentAlgorithm):
         exploration_initial_eps: float = 1.0,
         exploration_final_eps: float = 0.1,
         exploration_decay: float = 1e-5,
-        temperature: float = 1.0,
         n_steps: int = 20,
         **kwargs: Any,
     ):
-        for name, eps in (
-            ("exploration_initial_eps", exploration_initial_eps),
-            ("exploration_final_eps", exploration_final_eps),
-        ):
-            if not 0.0 <= eps <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {eps}")
-        if exploration_decay < 0:
-            raise ValueError(f"exploration_decay must be >= 0, got {exploration_decay}")
-        self.exploration_initial_eps = exploration_initial_eps
-        self.exploration_final_eps = exploration_final_eps
-        self.exploration_decay = exploration_decay
-        super().__init__(policy, env, temperature=temperature, n_steps=n_steps, **kwargs)
+        super().__init__(
+            policy,
+            env,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            exploration_decay=exploration_decay,
+            n_steps=n_steps,
+            **kwargs,
+        )
 
-    @property
-    def exploration_rate(self) -> float:
-        """Epsilon now: linear decay per env step after the random warm-up, down to the floor."""
-        steps = max(0, self.num_timesteps - self.learning_starts)
-        return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
-
-    def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
-        greedy = np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
-        n_actions = self.action_space.nvec
-        explore = self._rng.random(greedy.shape) < self.exploration_rate
-        random_actions = self._rng.integers(0, n_actions, size=greedy.shape)
-        return np.where(explore, random_actions, greedy)
-
-    def _record_exploration(self) -> None:
-        self.logger.record("rollout/exploration_rate", self.exploration_rate)
+    def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
+        """Greedy: IQL's exploration is all in epsilon."""
+        return np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)

@@ -41,6 +41,11 @@ class OBL(RecurrentMultiAgentAlgorithm):
 
     With ``reinit_decoys`` each env's belief uses its episode's decoy layout (the sender sees it).
 
+    The real behaviour is pi_1 itself; ``exploration_initial_eps`` / ``exploration_final_eps`` /
+    ``exploration_decay`` (default 0: the CTD paper gives OBL no epsilon) mix epsilon-uniform play
+    into it, as Hu et al.'s OBL actors do. The partner's actions in fictitious steps stay pure pi_1:
+    epsilon changes which histories are visited, never what the targets assume of the partner.
+
     :param temperature: Boltzmann temperature of pi_1 (the paper: 0.1).
     :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
     """
