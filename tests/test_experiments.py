@@ -71,12 +71,18 @@ def _booths_args(argv):
     return booths.jobs_for(booths.parse_args(argv))
 
 
-def test_booths_runs_at_the_papers_replay_ratio_unless_told_otherwise():
+def test_booths_runs_at_the_papers_replay_ratio_with_epsilon_unless_told_otherwise():
+    from sb3_ctd.experiments.booths import HYPERPARAMS
+
+    eps = {"exploration_initial_eps": 0.4, "exploration_final_eps": 0.05, "exploration_decay": 3.5e-5}
+    assert {"train_freq": 1, "gradient_steps": 20, **eps} == HYPERPARAMS
     (job,) = _booths_args(["--seeds", "1"])[:1]
-    assert job.hyperparams == {"train_freq": 1, "gradient_steps": 20}
+    assert job.hyperparams == HYPERPARAMS
     assert "--hyperparams" in job.argv() and "gradient_steps=20" in job.argv()
-    (job,) = _booths_args(["--seeds", "1", "--hyperparams", "gradient_steps=4", "kappa=0"])[:1]
-    assert job.hyperparams == {"train_freq": 1, "gradient_steps": 4, "kappa": 0}
+    (job,) = _booths_args(["--seeds", "1", "--hyperparams", "gradient_steps=4", "exploration_final_eps=0"])[
+        :1
+    ]
+    assert job.hyperparams == {**HYPERPARAMS, "gradient_steps": 4, "exploration_final_eps": 0}
     (job,) = _booths_args(["--seeds", "1", "--quick"])[:1]
     assert job.hyperparams == {}  # smoke runs use the package's default ratio
 

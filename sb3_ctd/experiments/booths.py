@@ -12,9 +12,14 @@ Replay ratio: these runs update at the paper's ratio, one update per env step (2
 fixed early (seeds 0-3 at noise 0.5: noisy, perfect, costly, costly, the same at 1 000 and
 12 000 episodes; seeds 0 and 1 keep the booth their untrained greedy route reaches): the sender
 commits (temperature 0.1) before its values see more than a few steps ahead, and over a short
-horizon the nearer booths look best. At the paper's ratio the MI reward picks the perfect booth in 3
-of those 4 seeds by episode 500, and no seed changed booth after that, so 1 000 episodes are the
-default (12 000 at the paper's ratio would take about 2 hours per run here).
+horizon the nearer booths look best.
+
+Exploration: the behaviour also plays epsilon-uniform actions, 0.4 decaying to 0.05 over the
+first 10 000 env steps, as Hu et al.'s OBL actors do (the CTD paper gives OBL no epsilon). With
+the Boltzmann behaviour alone, a sender that sits on the costly booth before its values mature
+never walks the path to the perfect booth again (one seed of four at noise 0.5 stayed there).
+``docs/results.md`` has the runs with and without it. 12 000 episodes at this ratio would take
+about an hour per run here, so 1 000 episodes are the default.
 """
 
 from __future__ import annotations
@@ -39,8 +44,15 @@ from sb3_ctd.experiments.runner import (
 
 ENV_ID = "sb3_ctd/MPBMaze-v0"
 REWARDS = {"task": "obl", "IR": "obl_ir", "MI": "ctdl"}
-#: The paper's replay ratio: one update per env step of a 20-step episode.
-PAPER_REPLAY_RATIO = {"train_freq": 1, "gradient_steps": 20}
+#: The paper's replay ratio (one update per env step of a 20-step episode) and epsilon-uniform
+#: exploration on top of OBL's Boltzmann behaviour.
+HYPERPARAMS = {
+    "train_freq": 1,
+    "gradient_steps": 20,
+    "exploration_initial_eps": 0.4,
+    "exploration_final_eps": 0.05,
+    "exploration_decay": 3.5e-5,
+}
 NOISES = (0.1, 0.3, 0.5)
 #: The booth visits of a run: the mean over its last evaluations (this fraction of them).
 FINAL_FRACTION = 0.1
@@ -78,7 +90,7 @@ def final_visits(job: TrainJob, booths: Sequence[str]) -> np.ndarray:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-ctd experiment booths", description=__doc__.split("\n\n")[0])
-    add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=PAPER_REPLAY_RATIO)
+    add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=HYPERPARAMS)
     parser.add_argument(
         "--noises", nargs="+", type=float, default=list(NOISES), help="noise of the noisy booth"
     )
