@@ -59,10 +59,16 @@ def test_booths_experiment(tmp_path):
     result = json.loads((out / "booths.json").read_text())
     assert result["command"].startswith("sb3-ctd experiment booths --quick")
     assert result["booths"] == ["perfect", "costly", "noisy"]
+    _png(out / "booth_curves.png")
+    assert result["curves"] == str(out / "booth_curves.png")
     for reward in ("task", "IR", "MI"):
-        visits = result["summary"][f"{reward}@0.5"]["mean_visits"]
+        summary = result["summary"][f"{reward}@0.5"]
+        visits = summary["mean_visits"]
         assert all(0 <= v <= 20 for v in visits.values())
         assert sum(visits.values()) <= 20
+        for seed, since in summary["most_visited_since_per_seed"].items():
+            assert (since is None) == (summary["most_visited_per_seed"][int(seed)] is None)
+            assert since is None or 0 < since <= 200  # --quick's 200 episodes
 
 
 def _booths_args(argv):
@@ -85,6 +91,20 @@ def test_booths_runs_at_the_papers_replay_ratio_with_epsilon_unless_told_otherwi
     assert job.hyperparams == {**HYPERPARAMS, "gradient_steps": 4, "exploration_final_eps": 0}
     (job,) = _booths_args(["--seeds", "1", "--quick"])[:1]
     assert job.hyperparams == {}  # smoke runs use the package's default ratio
+
+
+def test_settled_from_is_the_evaluation_after_the_last_change_of_favourite(tmp_path):
+    from sb3_ctd.experiments import booths
+
+    job = booths.jobs_for(booths.parse_args(["--seeds", "1", "--noises", "0.5", "--out", str(tmp_path)]))[0]
+    job.out.mkdir(parents=True)
+    visits = [(0, 0, 0), (0, 9, 1), (19, 0, 0), (0, 20, 0), (18, 1, 0), (19, 0, 0)]
+    lines = ["episodes,booth_visits/perfect,booth_visits/costly,booth_visits/noisy"]
+    lines += [f"{20 * (i + 1)},{p},{c},{n}" for i, (p, c, n) in enumerate(visits)]
+    (job.out / "eval.csv").write_text("\n".join(lines) + "\n")
+    assert booths.settled_from(job, ["perfect", "costly", "noisy"]) == 100
+    (job.out / "eval.csv").write_text("\n".join([*lines[:3], "60,0,0,0"]) + "\n")
+    assert booths.settled_from(job, ["perfect", "costly", "noisy"]) is None
 
 
 def test_booths_runs_only_the_rewards_asked_for():

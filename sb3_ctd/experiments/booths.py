@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -88,6 +89,49 @@ def final_visits(job: TrainJob, booths: Sequence[str]) -> np.ndarray:
     return np.array([np.mean([row[f"booth_visits/{b}"] for row in last]) for b in booths])
 
 
+def visit_curves(jobs: Sequence[TrainJob], booths: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Evaluation episodes and the runs' visits at each, ``(runs, evaluations, booths)`` (cut to
+    the shortest run)."""
+    rows = [job.eval_rows() for job in jobs]
+    n = min(len(r) for r in rows)
+    x = np.array([row["episodes"] for row in rows[0][:n]])
+    return x, np.array([[[row[f"booth_visits/{b}"] for b in booths] for row in r[:n]] for r in rows])
+
+
+def settled_from(job: TrainJob, booths: Sequence[str]) -> float | None:
+    """The first evaluation episode from which the most visited booth is always the final one
+    (the sender has stopped changing booth), or None if no booth is visited at the end."""
+    rows = job.eval_rows()
+    visits = np.array([[row[f"booth_visits/{b}"] for b in booths] for row in rows])
+    favourite = np.where(visits.max(axis=1) > 0, visits.argmax(axis=1), -1)
+    if favourite[-1] < 0:
+        return None
+    changed = np.flatnonzero(favourite != favourite[-1])
+    return rows[changed[-1] + 1 if changed.size else 0]["episodes"]
+
+
+def plot_visit_curves(jobs: Sequence[TrainJob], args: argparse.Namespace, booths: Sequence[str]) -> Path:
+    """Steps per episode on each booth (rows) against training episodes, per noise (columns)."""
+    rewards = [r for r in REWARDS if r in args.rewards]
+    fig, axes = plt.subplots(
+        len(booths), len(args.noises), figsize=(4.2 * len(args.noises), 2.6 * len(booths)), squeeze=False
+    )
+    for column, noise in enumerate(args.noises):
+        curves = {r: visit_curves([j for j in jobs if j.label == f"{r}@{noise}"], booths) for r in rewards}
+        for row, booth in enumerate(booths):
+            ax = axes[row][column]
+            x = next(iter(curves.values()))[0]
+            plotting.plot_curves(ax, x, {r: c[1][:, :, row] for r, c in curves.items()}, f"steps on {booth}")
+            ax.set_ylim(-0.5, PBMazeConfig.mpbmaze().episode_limit + 0.5)
+            if row == 0:
+                ax.set_title(f"noisy booth: noise {noise}")
+            if row < len(booths) - 1:
+                ax.set_xlabel("")
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle("MPBMaze: steps per episode on each booth during training (greedy; mean and s.e.)")
+    return plotting.save(fig, args.out / "booth_curves.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-ctd experiment booths", description=__doc__.split("\n\n")[0])
     add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=HYPERPARAMS)
@@ -135,6 +179,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                 "mean_visits": dict(zip(booths, visits.mean(axis=0).tolist())),
                 "per_seed": {j.seed: dict(zip(booths, v.tolist())) for j, v in zip(runs, visits)},
                 "most_visited_per_seed": favourite,
+                "most_visited_since_per_seed": {j.seed: settled_from(j, booths) for j in runs},
             }
         plotting.plot_bars(ax, booths, series, "steps per episode on the booth")
         ax.set_title(f"noisy booth: noise {noise}")
@@ -142,7 +187,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     axes[0][0].legend(fontsize=8)
     fig.suptitle("MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
     figure = plotting.save(fig, args.out / "booths.png")
-    return write_results(args, argv, start, "booths", figure, {"booths": booths, "summary": summary})
+    data = {"booths": booths, "summary": summary, "curves": str(plot_visit_curves(jobs, args, booths))}
+    return write_results(args, argv, start, "booths", figure, data)
 
 
 if __name__ == "__main__":
