@@ -15,11 +15,11 @@ commits (temperature 0.1) before its values see more than a few steps ahead, and
 horizon the nearer booths look best.
 
 Exploration: the behaviour also plays epsilon-uniform actions, 0.4 decaying to 0.05 over the
-first 10 000 env steps, as Hu et al.'s OBL actors do (the CTD paper gives OBL no epsilon). With
+first 10 000 env steps (0.4 is Ape-X's base epsilon; the CTD paper gives OBL no epsilon). With
 the Boltzmann behaviour alone, a sender that sits on the costly booth before its values mature
-never walks the path to the perfect booth again (one seed of four at noise 0.5 stayed there).
-``docs/results.md`` has the runs with and without it. 12 000 episodes at this ratio would take
-about an hour per run here, so 1 000 episodes are the default.
+never walks the path to the perfect booth again (4 of 8 seeds at noise 0.5 stayed there; none
+with epsilon). ``docs/results.md`` has the runs with and without it. 12 000 episodes at this
+ratio would take over an hour per run here, so 1 000 episodes are the default.
 """
 
 from __future__ import annotations

@@ -43,8 +43,9 @@ class OBL(RecurrentMultiAgentAlgorithm):
 
     The real behaviour is pi_1 itself; ``exploration_initial_eps`` / ``exploration_final_eps`` /
     ``exploration_decay`` (default 0: the CTD paper gives OBL no epsilon) mix epsilon-uniform play
-    into it, as Hu et al.'s OBL actors do. The partner's actions in fictitious steps stay pure pi_1:
-    epsilon changes which histories are visited, never what the targets assume of the partner.
+    into it, as the R2D2-style epsilon-greedy actors OBL was introduced with do. The partner's
+    actions in fictitious steps stay pure pi_1: epsilon changes which histories are visited, never
+    what the targets assume of the partner.
 
     :param temperature: Boltzmann temperature of pi_1 (the paper: 0.1).
     :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
