@@ -92,6 +92,16 @@ def test_obl_epsilon_mixes_uniform_play_into_its_boltzmann_behaviour():
         assert np.mean(model._select_actions(q) != greedy) == pytest.approx(rate * 6 / 7, abs=0.02)
 
 
+def test_obl_fictitious_partner_stays_pure_pi_1_under_epsilon():
+    """Epsilon changes the real behaviour only: the pi_1 draws of fictitious steps ignore it."""
+    eps = {"exploration_initial_eps": 1.0, "exploration_final_eps": 1.0}
+    model = OBL("MlpLstmPolicy", spbmaze(), seed=0, temperature=1e-3, **eps)
+    model.num_timesteps = 10**6
+    q = th.rand(5000, 7) + 2 * th.nn.functional.one_hot(th.randint(0, 7, (5000,)), 7)  # a clear best
+    np.testing.assert_array_equal(model._sample(q), q.argmax(-1).numpy())
+    assert np.mean(model._select_actions({a: q for a in AGENTS}) != q.argmax(-1).numpy()[:, None]) > 0.8
+
+
 @pytest.mark.parametrize("cls", [IQL, OBL, CTDL])
 @pytest.mark.parametrize(
     "kwargs",
