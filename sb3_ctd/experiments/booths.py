@@ -112,12 +112,13 @@ def settled_from(job: TrainJob, booths: Sequence[str]) -> float | None:
 
 def plot_visit_curves(jobs: Sequence[TrainJob], args: argparse.Namespace, booths: Sequence[str]) -> Path:
     """Steps per episode on each booth (rows) against training episodes, per noise (columns)."""
-    rewards = [r for r in REWARDS if r in args.rewards]
     fig, axes = plt.subplots(
         len(booths), len(args.noises), figsize=(4.2 * len(args.noises), 2.6 * len(booths)), squeeze=False
     )
     for column, noise in enumerate(args.noises):
-        curves = {r: visit_curves([j for j in jobs if j.label == f"{r}@{noise}"], booths) for r in rewards}
+        curves = {
+            r: visit_curves([j for j in jobs if j.label == f"{r}@{noise}"], booths) for r in args.rewards
+        }
         for row, booth in enumerate(booths):
             ax = axes[row][column]
             x = next(iter(curves.values()))[0]
@@ -156,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = build_parser().parse_args(argv)
+    args.rewards = [r for r in REWARDS if r in args.rewards]  # the table's order, each once
     apply_quick(args, episodes=200)
     return args
 
@@ -170,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     summary: dict[str, dict] = {}
     for ax, noise in zip(axes[0], args.noises):
         series = {}
-        for reward in (r for r in REWARDS if r in args.rewards):
+        for reward in args.rewards:
             runs = [j for j in jobs if j.label == f"{reward}@{noise}"]
             visits = np.array([final_visits(j, booths) for j in runs])
             series[reward] = visits
