@@ -85,9 +85,7 @@ def test_booths_runs_at_the_papers_replay_ratio_with_epsilon_unless_told_otherwi
     (job,) = _booths_args(["--seeds", "1"])[:1]
     assert job.hyperparams == HYPERPARAMS
     assert "--hyperparams" in job.argv() and "gradient_steps=20" in job.argv()
-    (job,) = _booths_args(["--seeds", "1", "--hyperparams", "gradient_steps=4", "exploration_final_eps=0"])[
-        :1
-    ]
+    job = _booths_args(["--seeds", "1", "--hyperparams", "gradient_steps=4", "exploration_final_eps=0"])[0]
     assert job.hyperparams == {**HYPERPARAMS, "gradient_steps": 4, "exploration_final_eps": 0}
     (job,) = _booths_args(["--seeds", "1", "--quick"])[:1]
     assert job.hyperparams == {}  # smoke runs use the package's default ratio
