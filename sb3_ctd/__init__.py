@@ -18,7 +18,7 @@ from sb3_ctd.envs import (
     PBMazeParallelEnv,
     SingleAgentView,
 )
-from sb3_ctd.iql import IQL
+from sb3_ctd.iql import IQL, IQLMI
 from sb3_ctd.mi import mi_heatmap, mutual_information
 from sb3_ctd.obl import OBL
 
@@ -43,6 +43,7 @@ __all__ = [
     "CTDEvalCallback",
     "CTDL",
     "IQL",
+    "IQLMI",
     "JointActionWrapper",
     "MIRewardWrapper",
     "Maze",

@@ -16,8 +16,8 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL
-from sb3_ctd.common.base import n_step_returns
 from sb3_ctd.common.policies import AGENTS
+from sb3_ctd.common.targets import n_step_returns
 from sb3_ctd.experiments.registry import make_env, make_model
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads

@@ -1,23 +1,32 @@
-"""The recurrent multi-agent Q-learning base that IQL, OBL, CTDL, DIAL and CTDUL extend.
+"""The recurrent multi-agent Q-learning base that IQL, OBL, CTDL and CTDUL extend.
+
+Each gradient update is one *joint* update of all agents: every agent's online network is
+unrolled over the sampled episodes first, then one loss hook sees all of their outputs at once
+(:meth:`_losses`), so that a learner coupling the agents (a mixer over both agents' Q-values, a
+message from one agent's network fed into the other's) overrides one method, not the loop. The
+optimizer, the gradient clipping and the target copies cover every module the policy lists in
+:meth:`MlpLstmPolicy.target_pairs`.
 
 Subclasses change the learner through a few hooks rather than by copying the loop:
 
-- :meth:`_extra_fields` registers per-step fields stored with each episode (``mi_table``, ...);
-- :meth:`_step_extras` fills them at rollout time, from the env's ``info`` or its state;
+- :meth:`_extra_fields` registers per-step fields stored with each episode;
+- :meth:`_pre_step_extras` / :meth:`_step_extras` fill them at rollout time (from the envs'
+  states before the step, or from the step's ``info``);
 - :meth:`_exploit_actions` is the policy the behaviour mixes with epsilon-uniform play
-  (Boltzmann here, greedy in IQL);
-- :meth:`_rewards` shapes the stored task reward at training time (``beta * mi`` in CTDL);
+  (Boltzmann here, greedy in IQL); :meth:`_env_actions` maps the chosen actions to what the envs
+  are sent (DIAL's discretised hints);
+- :meth:`_rewards` is the training reward of each stored step (the MI reward in
+  :class:`~sb3_ctd.common.mi_shaping.MIShapingAlgorithm`);
 - :meth:`_target_outputs` is what the target network says of each stored step (cached per
   episode until the next target copy), :meth:`_td_targets` turns it into the TD targets
   (double-Q here, fictitious in OBL);
-- :meth:`_extra_losses` adds losses (the MI loss of CTDL, DIAL's loss).
+- :meth:`_losses` maps a batch and every agent's online unroll to named losses, summed;
+- :meth:`_on_episodes_finished` runs after finished episodes are stored (the replay ratio).
 
-Replay ratio: the paper updates once per environment step, which on a 2-core machine costs hours
-per seed. Here ``gradient_steps`` updates are done every ``train_freq`` *finished episodes* (SB3's
-names, counted in episodes over all ``n_envs`` environments stepped in lockstep). The default, one
-update of 32 episodes every 2 episodes, runs IQL at about 1 000 env steps/s on one core, 1.7x one
-update per episode, and CTDL still discovers the SPBMaze booth within 240-540 episodes (220-280
-at one per episode); ``docs/benchmarks.md`` has the figures.
+Replay ratio: ``gradient_steps`` updates are done every ``train_freq`` *finished episodes* (SB3's
+names, counted in episodes over all ``n_envs`` environments stepped in lockstep), not once per env
+step as in the paper; the update happens inside the env step that finished the episode, before
+callbacks run, so a callback that stops training leaves a state that resumes exactly.
 """
 
 from __future__ import annotations
@@ -39,14 +48,15 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import obs_as_tensor, polyak_update, safe_mean
+from stable_baselines3.common.utils import obs_as_tensor, safe_mean
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.belief import sample_categorical
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
+from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import N_ACTIONS, Maze
-from sb3_ctd.mi import mutual_information_torch
+from sb3_ctd.envs.core import Maze
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="RecurrentMultiAgentAlgorithm")
 
@@ -58,36 +68,8 @@ class StepContext(NamedTuple):
     state_before: LSTMStates  # recurrent state before reading these observations
     state_after: LSTMStates  # recurrent state after reading them (the Q-values' state)
     q_values: dict[str, th.Tensor]  # agent -> (n_envs, n_actions)
-    actions: np.ndarray  # (n_envs, 2)
-
-
-def masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
-    mask = mask.to(values.dtype)
-    return (values * mask).sum() / mask.sum().clamp_min(1.0)
-
-
-def n_step_returns(
-    rewards: th.Tensor, dones: th.Tensor, next_values: th.Tensor, gamma: float, n_steps: int
-) -> th.Tensor:
-    """``G_t = sum_{i<n} gamma^i r_{t+i} + gamma^n V(o_{t+n})``, cut at the episode's end, ``(B, T)``.
-
-    ``next_values[:, t]`` is ``V(o_{t+1})``; ``dones[:, t]`` says step t ended the episode (every
-    stored episode ends with one, so steps past it, padding included, never enter a sum). The
-    sums are one banded matrix product rather than a loop over ``n_steps`` (a loop of 20 cost
-    IQL 13% of its env steps/s).
-    """
-    horizon = rewards.shape[1]
-    done = dones.to(rewards.dtype)
-    ended = th.cumsum(done, 1)  # episode ends at or before t
-    rewards = rewards * (ended - done == 0)  # nothing after the end enters a sum
-    steps = th.arange(horizon, device=rewards.device)
-    lag = steps[:, None] - steps[None, :]  # [i, t] = i - t
-    in_window = (lag >= 0) & (lag < n_steps)
-    weights = th.where(in_window, gamma ** lag.clamp_min(0).to(rewards.dtype), 0.0)
-    returns = rewards @ weights
-    last = (steps + n_steps - 1).clamp_max(horizon - 1).expand_as(rewards)  # the window's last step
-    alive = (ended.gather(1, last) - (ended - done) == 0).to(rewards.dtype)  # no end in the window
-    return returns + alive * gamma**n_steps * next_values.gather(1, last)
+    messages: dict[str, th.Tensor]  # agent -> (n_envs,): the C-Net's real-valued messages
+    actions: np.ndarray  # (n_envs, n_agents): the actions sent to the envs
 
 
 def reset_states(state: LSTMStates, episode_start: np.ndarray) -> LSTMStates:
@@ -97,16 +79,46 @@ def reset_states(state: LSTMStates, episode_start: np.ndarray) -> LSTMStates:
     return LSTMStates(state.h * keep, state.c * keep)
 
 
+def batch_first(output: CNetOutput) -> CNetOutput:
+    """A time-major C-Net unroll as ``(B, T, ...)`` (the replay's layout)."""
+    return CNetOutput(
+        output.q_values.transpose(0, 1),
+        output.message.transpose(0, 1),
+        output.state,
+        output.features.transpose(0, 1),
+    )
+
+
+def check_probability(**values: float) -> None:
+    """A clear error for a probability-like hyper-parameter outside [0, 1]."""
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
+            raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
+
+
+def check_non_negative(**values: float) -> None:
+    """A clear error for a coefficient that must be finite and >= 0."""
+    for name, value in values.items():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, int | float)
+            or not np.isfinite(value)
+            or value < 0
+        ):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+
 class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
-    """Recurrent Q-learning for the two PBMaze agents, with episode replay and target networks.
+    """Recurrent Q-learning for the PBMaze agents, with episode replay, target networks and one
+    joint update of all agents.
 
     :param policy: ``"MlpLstmPolicy"`` (the C-Net) or a subclass of :class:`MlpLstmPolicy`.
     :param env: a PBMaze env (``gym.make("sb3_ctd/SPBMaze-v0")``, a wrapper of one, or a VecEnv of them).
-    :param learning_rate: Adam's learning rate (the paper: 1e-4).
+    :param learning_rate: Adam's learning rate (the paper: 1e-4), or a schedule of the progress.
     :param buffer_size: replay capacity in transitions (whole episodes are stored).
     :param learning_starts: uniformly random joint actions for this many env steps first.
     :param batch_size: episodes per gradient update.
-    :param gamma: discount factor.
+    :param gamma: discount factor, in [0, 1].
     :param n_steps: length of the TD targets' reward sums (SB3's name; R2D2 uses 5, the paper 1).
         Longer sums carry the exit's reward back without leaning on bootstrapped values that the
         max inflates; with an epsilon-greedy behaviour they are biased towards its values.
@@ -115,20 +127,23 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         ``(n, "episode")``.
     :param gradient_steps: gradient updates each time (the replay ratio is
         ``gradient_steps / train_freq`` updates of ``batch_size`` episodes per new episode).
-    :param temperature: Boltzmann temperature of the policy's distribution.
+    :param temperature: Boltzmann temperature of the policy's distribution (softmax of Q over it);
+        the one source of the temperature (``policy_kwargs`` may not set it).
     :param exploration_initial_eps: after the ``learning_starts`` steps of random play, each agent
         acts uniformly at random with probability epsilon, starting here, and otherwise follows
         :meth:`_exploit_actions`. 0 (the default) keeps the behaviour policy pure.
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step.
-    :param max_grad_norm: gradient clipping.
-    :param beta: weight of the MI reward ``beta * I(A^1; O^2)`` (uniform p(a)) added to every reward.
-    :param kappa: weight of the MI loss ``-kappa * I(A^1; O^2; pi_theta)`` on the sender, with
-        ``pi_theta`` its policy (softmax of Q over the temperature), differentiated through Q.
-    :param alpha: weight of an entropy bonus on the sender's policy (with the MI loss).
-
-    ``beta = kappa = 0`` (the default) is plain recurrent Q-learning; CTDL sets them on OBL, and
-    ``IQL(beta=2, kappa=1)`` is the paper's IQL + MI ablation.
+    :param max_grad_norm: gradient clipping of all trained parameters together.
+    :param n_threads: torch intra-op threads while :meth:`learn` runs (restored afterwards). These
+        networks are small: on a CPU one thread is several times faster than torch's default of one
+        per core, whose threads contend. None leaves torch's setting alone.
+    :param stats_window_size: episodes in the rolling ``rollout/`` statistics.
+    :param tensorboard_log: TensorBoard log folder (None: none).
+    :param policy_kwargs: extra arguments of the policy (``lstm_hidden_size``, ``hidden_size``, ...).
+    :param verbose: 0 silent, 1 SB3's training logs on stdout.
+    :param seed: seed of torch, the envs and the learner's own generator (exploration, replay, belief).
+    :param device: torch device ("auto": CUDA if available).
     """
 
     policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
@@ -153,9 +168,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         exploration_final_eps: float = 0.0,
         exploration_decay: float = 0.0,
         max_grad_norm: float = 10.0,
-        beta: float = 0.0,
-        kappa: float = 0.0,
-        alpha: float = 0.0,
+        n_threads: int | None = 1,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -164,6 +177,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        if policy_kwargs and "temperature" in policy_kwargs:
+            raise ValueError("set the temperature as the algorithm's `temperature`, not in policy_kwargs")
         super().__init__(
             policy,
             env,
@@ -186,20 +201,18 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         train_freq = _episodes(train_freq)
         if gradient_steps < 0 or learning_starts < 0:
             raise ValueError("gradient_steps and learning_starts must be >= 0")
-        if temperature <= 0:
+        if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        for name, eps in (
-            ("exploration_initial_eps", exploration_initial_eps),
-            ("exploration_final_eps", exploration_final_eps),
+        check_probability(
+            gamma=gamma,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+        )
+        check_non_negative(exploration_decay=exploration_decay, max_grad_norm=max_grad_norm)
+        if n_threads is not None and (
+            isinstance(n_threads, bool) or not isinstance(n_threads, int) or n_threads < 1
         ):
-            if not 0.0 <= eps <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {eps}")
-        if exploration_decay < 0:
-            raise ValueError(f"exploration_decay must be >= 0, got {exploration_decay}")
-        for name, coef in (("beta", beta), ("kappa", kappa), ("alpha", alpha)):
-            if not np.isfinite(coef) or coef < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {coef}")
-        self.beta, self.kappa, self.alpha = float(beta), float(kappa), float(alpha)
+            raise ValueError(f"n_threads must be a positive int or None, got {n_threads!r}")
         self.buffer_size = buffer_size
         self.learning_starts = learning_starts
         self.batch_size = batch_size
@@ -214,22 +227,31 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.exploration_final_eps = exploration_final_eps
         self.exploration_decay = exploration_decay
         self.max_grad_norm = max_grad_norm
-        self.maze_config: PBMazeConfig | None = self._env_config() if self.env is not None else None
+        self.n_threads = n_threads
+        self.maze_config: PBMazeConfig | None = None
+        self.maze_config = self._env_config() if self.env is not None else None
         self._algorithm = type(self).__name__  # saved with the model: load() checks it
         if _init_setup_model:
             self._setup_model()
 
     # ------------------------------------------------------------------ set-up
-    def _env_config(self) -> PBMazeConfig:
-        assert self.env is not None
+    def _env_config(self, env: VecEnv | None = None) -> PBMazeConfig:
+        """The maze config of ``env`` (default: the model's env), refused unless it is a PBMaze."""
+        env = self.env if env is None else env
+        assert env is not None
         try:
-            config = self.env.get_attr("config", indices=0)[0]
+            config = env.get_attr("config", indices=0)[0]
         except AttributeError:
             config = None
         if not isinstance(config, PBMazeConfig):
             raise ValueError(
                 f"{type(self).__name__} needs a PBMaze environment (an env with a PBMazeConfig `config`), "
                 f"e.g. gym.make('sb3_ctd/SPBMaze-v0')"
+            )
+        if self.maze_config is not None and config != self.maze_config:
+            raise ValueError(
+                f"the env's maze differs from the model's ({_config_difference(self.maze_config, config)}): "
+                f"{type(self).__name__} simulates its own maze; build a new model for another one"
             )
         return config
 
@@ -245,7 +267,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.replay_buffer = EpisodeReplayBuffer(
             self.buffer_size, self.maze_config.episode_limit, obs_dims, self._extra_fields(), self.device
         )
-        kwargs = {"temperature": self.temperature, **self.policy_kwargs}
+        kwargs = {**self.policy_kwargs, "temperature": self.temperature}
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
         self.policy = self.policy.to(self.device)
         self._collector = None
@@ -257,17 +279,25 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         super().set_random_seed(seed)
         self._rng = np.random.default_rng(seed)
 
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """SB3's ``set_env``, refusing a maze other than the model's: the learner's simulator
+        (OBL's fictitious steps, the MI, the belief) and its replay are of that maze."""
+        self._env_config(self._wrap_env(env, self.verbose))
+        super().set_env(env, force_reset=force_reset)
+
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states", "_episode_flags"]
+        return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        """The policy and its optimizer's state (Adam's moments), as SB3's DQN saves them: a
+        resumed run continues the same optimisation, not a restarted one."""
+        return ["policy", "policy.optimizer"], []
 
     # ------------------------------------------------------------------ hooks
     def _extra_fields(self) -> dict[str, FieldSpec]:
-        """Per-step fields stored with every episode, name -> (shape, dtype).
-
-        The MI of the state acted in and its ``p(token | sender action)`` table are always stored
-        (the MI reward and loss need them, and they are 22 numbers a step).
-        """
-        return {"mi": ((), np.dtype(np.float32)), "mi_table": ((N_ACTIONS, 3), np.dtype(np.float32))}
+        """Per-step fields stored with every episode, name -> (shape, dtype): here whether the
+        step's message was delivered (the delivery statistics and DIAL's replay use it)."""
+        return {"message_delivered": ((), np.dtype(bool))}
 
     def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
         """Values of :meth:`_extra_fields` that need the envs' states before they step (OBL's
@@ -276,10 +306,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     def _step_extras(self, context: StepContext, infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
         """Values of :meth:`_extra_fields` for one vectorised step (after the env stepped)."""
-        return {
-            "mi": np.array([info["mi"] for info in infos]),
-            "mi_table": np.stack([info["mi_table"] for info in infos]),
-        }
+        return {"message_delivered": np.array([bool(info.get("message_delivered", False)) for info in infos])}
 
     @property
     def exploration_rate(self) -> float:
@@ -303,9 +330,13 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         random_actions = self._rng.integers(0, self.action_space.nvec, size=actions.shape)
         return np.where(explore, random_actions, actions)
 
+    def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
+        """The actions the envs are sent for the chosen ``actions`` (here the same)."""
+        return actions
+
     def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
-        """The training reward of each stored step: the env's reward plus the MI reward."""
-        return batch.rewards + self.beta * batch.extras["mi"]
+        """The training reward of each stored step (here the env's)."""
+        return batch.rewards
 
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
         """What the target network says of each stored step, ``(B, T, ...)``: here the target
@@ -331,93 +362,101 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         next_value = target_outputs.gather(-1, best).squeeze(-1)
         return n_step_returns(self._rewards(batch), batch.dones, next_value, self.gamma, self.n_steps)
 
-    def _extra_losses(
-        self, batch: EpisodeBatch, agent_index: int, output: CNetOutput
-    ) -> dict[str, th.Tensor]:
-        """Losses added to agent ``agent_index``'s TD loss; ``output`` is its online unroll (batch-first).
+    def _unroll(self, batch: EpisodeBatch, agent: str, observations: th.Tensor | None = None) -> CNetOutput:
+        """Agent ``agent``'s online network over the batch's episodes (batch-first), from a zero
+        state; ``observations`` replaces the stored ones (DIAL's live messages)."""
+        obs = batch.observations[agent] if observations is None else observations
+        return batch_first(self.policy.q_net[agent](obs.transpose(0, 1)))
 
-        Here: the sender's MI loss (and entropy bonus), from the stored ``mi_table`` of each state
-        and the sender's current policy at that step.
-        """
-        if agent_index != 0 or (self.kappa == 0 and self.alpha == 0):
-            return {}
-        policy = self.policy.probabilities(output.q_values[:, :-1])
+    def _cached_target_outputs(self, buffer: EpisodeReplayBuffer, batch: EpisodeBatch, agent_index: int):
+        """:meth:`_target_outputs`, computed once per stored episode and target copy."""
+        version = self._n_updates // self.target_update_interval  # target copies so far
+        with th.no_grad():
+            return buffer.cached(
+                f"target/{AGENTS[agent_index]}",
+                batch,
+                version,
+                lambda b: self._target_outputs(b, agent_index),
+            )
+
+    def _td_losses(
+        self, batch: EpisodeBatch, online: dict[str, CNetOutput], buffer: EpisodeReplayBuffer | None = None
+    ) -> dict[str, th.Tensor]:
+        """Each agent's TD loss ``0.5 (Q(o_t, a_t) - y_t)^2`` on the steps that exist."""
+        buffer = self.replay_buffer if buffer is None else buffer
         losses = {}
-        if self.kappa:
-            mi = mutual_information_torch(batch.extras["mi_table"], policy)
-            losses["mi_loss"] = -self.kappa * masked_mean(mi, batch.mask)
-        if self.alpha:
-            entropy = -(policy * th.log(policy.clamp_min(1e-12))).sum(-1)
-            losses["entropy_loss"] = -self.alpha * masked_mean(entropy, batch.mask)
+        for k, agent in enumerate(AGENTS):
+            q_values = online[agent].q_values
+            q_taken = q_values[:, :-1].gather(-1, batch.actions[..., k : k + 1]).squeeze(-1)
+            target_outputs = self._cached_target_outputs(buffer, batch, k)
+            with th.no_grad():
+                targets = self._td_targets(batch, k, q_values.detach(), target_outputs)
+            losses[f"{agent}_td_loss"] = 0.5 * masked_mean((q_taken - targets) ** 2, batch.mask)
         return losses
+
+    def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
+        """The named losses of one update, summed before the backward pass; ``online`` holds every
+        agent's online unroll of ``batch`` (batch-first). Here: each agent's TD loss."""
+        return self._td_losses(batch, online)
 
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int) -> None:
-        """``gradient_steps`` updates of both agents on episodes sampled from the replay."""
+        """``gradient_steps`` joint updates of all agents on episodes sampled from the replay."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         logs: dict[str, list[float]] = defaultdict(list)
+        parameters = self.policy.trainable_parameters()
         for _ in range(gradient_steps):
             batch = self.replay_buffer.sample(batch_size, self._rng)
-            target_version = self._n_updates // self.target_update_interval  # target copies so far
-            loss = th.zeros((), device=self.device)
-            for k, agent in enumerate(AGENTS):
-                out = self.policy.q_net[agent](batch.observations[agent].transpose(0, 1))
-                out = CNetOutput(
-                    out.q_values.transpose(0, 1),
-                    out.message.transpose(0, 1),
-                    out.state,
-                    out.features.transpose(0, 1),
-                )
-                q_taken = out.q_values[:, :-1].gather(-1, batch.actions[..., k : k + 1]).squeeze(-1)
-                with th.no_grad():
-                    target_outputs = self.replay_buffer.cached(
-                        f"target/{agent}", batch, target_version, lambda b, k=k: self._target_outputs(b, k)
-                    )
-                    targets = self._td_targets(batch, k, out.q_values.detach(), target_outputs)
-                td_loss = 0.5 * masked_mean((q_taken - targets) ** 2, batch.mask)
-                logs[f"{agent}_td_loss"].append(td_loss.item())
-                loss = loss + td_loss
-                for name, extra in self._extra_losses(batch, k, out).items():
-                    logs[f"{agent}_{name}"].append(extra.item())
-                    loss = loss + extra
+            online = {agent: self._unroll(batch, agent) for agent in AGENTS}
+            losses = self._losses(batch, online)
+            loss = th.stack(list(losses.values())).sum()
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(self.policy.q_net.parameters(), self.max_grad_norm)
+            th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
             self.policy.optimizer.step()
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:
-                polyak_update(self.policy.q_net.parameters(), self.policy.q_net_target.parameters(), 1.0)
+                self.policy.update_targets()
+            for name, value in losses.items():
+                logs[name].append(value.item())
             logs["loss"].append(loss.item())
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for name, values in logs.items():
             self.logger.record(f"train/{name}", float(np.mean(values)))
 
+    def _on_episodes_finished(self, n_finished: int) -> None:
+        """After ``n_finished`` episodes were stored: the updates the replay ratio asks for."""
+        if self.num_timesteps < self.learning_starts or self.gradient_steps == 0:
+            return
+        self._episodes_since_train += n_finished
+        rounds, self._episodes_since_train = divmod(self._episodes_since_train, self.train_freq)
+        if rounds:
+            self.train(self.gradient_steps * rounds, self.batch_size)
+
     # ------------------------------------------------------------------ rollout
-    def _rollout_step(self, callback: BaseCallback) -> tuple[bool, int]:
-        """Step every env once; store finished episodes. Returns (continue, episodes finished)."""
+    def _rollout_step(self, callback: BaseCallback) -> bool:
+        """Step every env once, store finished episodes and train on them; False to stop."""
         assert self.env is not None and self._last_obs is not None
         n_envs = self.env.num_envs
         if self._collector is None or self._collector.n_envs != n_envs:
             self._collector = self.replay_buffer.new_collector(n_envs)
             self._lstm_states = self.policy.initial_state(n_envs)
             self._last_episode_starts = np.ones(n_envs, dtype=bool)
-            self._episode_flags = np.zeros(n_envs, dtype=bool)
         obs = self._last_obs
         state_before = reset_states(self._lstm_states, self._last_episode_starts)
         with th.no_grad():
-            q_values, _, state_after = self.policy.step(obs_as_tensor(obs, self.device), state_before)
+            q_values, messages, state_after = self.policy.step(obs_as_tensor(obs, self.device), state_before)
         if self.num_timesteps < self.learning_starts:
             actions = self._rng.integers(0, self.action_space.nvec, size=(n_envs, len(AGENTS)))
         else:
-            actions = self._select_actions(q_values)
-        context = StepContext(obs, state_before, state_after, q_values, actions)
+            actions = self._env_actions(self._select_actions(q_values), messages)
+        context = StepContext(obs, state_before, state_after, q_values, messages, actions)
         extras = self._pre_step_extras(context)
         new_obs, rewards, dones, infos = self.env.step(actions)
         self.num_timesteps += n_envs
         self._update_info_buffer(infos, dones)
         truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos])
-        self._episode_flags |= np.array([bool(info.get("message_delivered", False)) for info in infos])
         step = {f"obs/{a}": obs[a] for a in AGENTS}
         step.update(actions=actions, rewards=rewards, terminated=dones & ~truncated)
         step.update(extras)
@@ -425,18 +464,22 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self._collector.add(step)
         finished = np.flatnonzero(dones)
         for i in finished:
-            self.replay_buffer.add(self._collector.finish(int(i), infos[i]["terminal_observation"]))
-            self._delivery_window.append(float(self._episode_flags[i]))
-            self._episode_flags[i] = False
+            episode = self._collector.finish(int(i), infos[i]["terminal_observation"])
+            self._store_episode(episode)
+            self._delivery_window.append(float(episode["message_delivered"].any()))
         self._episode_num += len(finished)
         self._last_obs = new_obs
         self._last_episode_starts = dones
         self._lstm_states = state_after
-        # the callback comes last, so that a stop leaves every finished episode stored
+        if len(finished):
+            self._on_episodes_finished(len(finished))
+        # the callback comes last, so that a stop leaves every finished episode stored and trained on
         callback.update_locals(locals())
-        if not callback.on_step():
-            return False, len(finished)
-        return True, len(finished)
+        return bool(callback.on_step())
+
+    def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
+        """Put a finished episode in the replay (DIAL also keeps it in its own)."""
+        self.replay_buffer.add(episode)
 
     def learn(
         self: SelfAlgorithm,
@@ -449,31 +492,39 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     ) -> SelfAlgorithm:
         """Train for ``total_timesteps`` env steps (summed over envs).
 
+        Every call starts fresh episodes in the envs (an episode left unfinished by an earlier call
+        is dropped): an env used for anything else in between, an evaluation say, cannot then
+        feed the learner half an episode.
+
         :param log_interval: dump the logs every this many finished episodes.
         """
-        total_timesteps, callback = self._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-        if reset_num_timesteps or self._collector is None:
+        if isinstance(total_timesteps, bool) or not isinstance(total_timesteps, int | np.integer):
+            raise ValueError(f"total_timesteps must be an int, got {total_timesteps!r}")
+        if total_timesteps < 0:
+            raise ValueError(f"total_timesteps must be >= 0, got {total_timesteps}")
+        threads = th.get_num_threads()
+        if self.n_threads is not None:
+            th.set_num_threads(self.n_threads)
+        try:
+            self._last_obs = None  # SB3's _setup_learn resets the envs
             self._collector = None
-        if reset_num_timesteps:
-            self._delivery_window.clear()
-        callback.on_training_start(locals(), globals())
-        last_logged = self._episode_num
-        while self.num_timesteps < total_timesteps:
-            keep_going, n_finished = self._rollout_step(callback)
-            if not keep_going:
-                break
-            self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
-            if n_finished and self.num_timesteps >= self.learning_starts and self.gradient_steps > 0:
-                self._episodes_since_train += n_finished
-                rounds, self._episodes_since_train = divmod(self._episodes_since_train, self.train_freq)
-                if rounds:
-                    self.train(self.gradient_steps * rounds, self.batch_size)
-            if log_interval and self._episode_num - last_logged >= log_interval:
-                last_logged = self._episode_num
-                self._dump_logs()
-        callback.on_training_end()
+            total_timesteps, callback = self._setup_learn(
+                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            )
+            if reset_num_timesteps:
+                self._delivery_window.clear()
+            callback.on_training_start(locals(), globals())
+            last_logged = self._episode_num
+            while self.num_timesteps < total_timesteps:
+                if not self._rollout_step(callback):
+                    break
+                self._update_current_progress_remaining(self.num_timesteps, self._total_timesteps)
+                if log_interval and self._episode_num - last_logged >= log_interval:
+                    last_logged = self._episode_num
+                    self._dump_logs()
+            callback.on_training_end()
+        finally:
+            th.set_num_threads(threads)
         return self
 
     def _dump_logs(self) -> None:
@@ -570,3 +621,9 @@ def _episodes(train_freq: int | tuple[int, str]) -> int:
     if isinstance(train_freq, bool) or not isinstance(train_freq, int | np.integer) or train_freq <= 0:
         raise ValueError(f"train_freq must be a positive number of episodes, got {train_freq!r}")
     return int(train_freq)
+
+
+def _config_difference(old: PBMazeConfig, new: PBMazeConfig) -> str:
+    """The fields two maze configs differ in, ``name: old -> new``."""
+    a, b = old.to_dict(), new.to_dict()
+    return ", ".join(f"{k}: {a[k]!r} -> {b.get(k)!r}" for k in a if a[k] != b.get(k)) or "decoy layout"

@@ -95,7 +95,7 @@ class MlpLstmPolicy(BasePolicy):
     """C-Net policy for the two PBMaze agents; no parameters are shared between the roles.
 
     Holds ``q_net`` and ``q_net_target`` (``nn.ModuleDict`` keyed by agent name) and one Adam
-    optimizer over both online networks (Adam is per-parameter, so this equals one optimizer per
+    optimizer over every trained module (Adam is per-parameter, so this equals one optimizer per
     agent). Actions are joint, ``MultiDiscrete([7, 7])`` ordered ``(sender, receiver)``; the
     recurrent state is carried like sb3-contrib's ``RecurrentPPO``.
 
@@ -142,7 +142,25 @@ class MlpLstmPolicy(BasePolicy):
             if optimizer_class is th.optim.Adam
             else self.optimizer_kwargs
         )
-        self.optimizer = self.optimizer_class(self.q_net.parameters(), lr=lr_schedule(1), **optimizer_kwargs)
+        self.optimizer = self.optimizer_class(
+            self.trainable_parameters(), lr=lr_schedule(1), **optimizer_kwargs
+        )
+
+    def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
+        """Every trained module with its target copy. A subclass that adds a trained module (a
+        mixer, say) lists it here, and the optimizer, the clipping and the target copies cover it."""
+        return [(self.q_net, self.q_net_target)]
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """The parameters the optimizer updates: those of every online module of :meth:`target_pairs`."""
+        return [p for online, _ in self.target_pairs() for p in online.parameters()]
+
+    def update_targets(self) -> None:
+        """Copy every online module to its target."""
+        with th.no_grad():
+            for online, target in self.target_pairs():
+                for p_target, p in zip(target.parameters(), online.parameters(), strict=True):
+                    p_target.copy_(p)
 
     def _make_networks(self) -> nn.ModuleDict:
         return nn.ModuleDict(

@@ -25,7 +25,7 @@ from sb3_ctd.common.base import read_saved_data
 from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.iql import IQL
+from sb3_ctd.iql import IQL, IQLMI
 from sb3_ctd.obl import OBL
 
 _ENV_NAMESPACE = "sb3_ctd/"
@@ -69,7 +69,7 @@ register_algorithm(
 )
 register_algorithm(
     "iql_mi",
-    AlgorithmSpec(IQL, kwargs={"beta": 2.0, "kappa": 1.0}, description="IQL + MI reward and MI loss"),
+    AlgorithmSpec(IQLMI, description="IQL + MI reward and MI loss"),
 )
 register_algorithm("obl", AlgorithmSpec(OBL, description="off-belief learning, exact pi_0 belief"))
 register_algorithm(

@@ -1,3 +1,3 @@
-from sb3_ctd.iql.iql import IQL
+from sb3_ctd.iql.iql import IQL, IQLMI
 
-__all__ = ["IQL"]
+__all__ = ["IQL", "IQLMI"]

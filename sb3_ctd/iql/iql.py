@@ -8,6 +8,7 @@ import numpy as np
 import torch as th
 
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
+from sb3_ctd.common.mi_shaping import MIShapingAlgorithm
 from sb3_ctd.common.policies import AGENTS
 
 
@@ -58,3 +59,13 @@ class IQL(RecurrentMultiAgentAlgorithm):
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Greedy: IQL's exploration is all in epsilon."""
         return np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
+
+
+class IQLMI(MIShapingAlgorithm, IQL):
+    """IQL + MI: independent Q-learning with the MI reward and the MI loss (the paper's ablation of
+    CTDL's OBL, whose conventions OBL would not form).
+
+    :param beta: MI reward factor (the paper: 2.0).
+    :param kappa: MI loss factor (the paper: 1.0).
+    :param alpha: entropy factor (the paper: 0.0).
+    """

@@ -201,12 +201,16 @@ class OBL(RecurrentMultiAgentAlgorithm):
         out = net(fict, (h.reshape(1, horizon * n, -1), c.reshape(1, horizon * n, -1)))
         return out.q_values[1].max(-1).values.reshape(horizon, n).transpose(0, 1)
 
+    def _fictitious_rewards(self, batch: EpisodeBatch, agent: str) -> th.Tensor:
+        """The rewards ``(r'_t, r'_{t+1})`` of ``agent``'s fictitious continuation, ``(B, T, 2)``."""
+        return batch.extras[f"fict_rewards/{agent}"]
+
     def _td_targets(
         self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
     ) -> th.Tensor:
         """``G'_t = r'_t + gamma r'_{t+1} + gamma^2 bootstrap``; a fictitious terminal stops the sum."""
         agent = AGENTS[agent_index]
-        rewards = batch.extras[f"fict_rewards/{agent}"] + self.beta * batch.extras[f"fict_mi/{agent}"]
+        rewards = self._fictitious_rewards(batch, agent)
         alive = (~batch.extras[f"fict_dones/{agent}"]).float()
         g = self.gamma
         return rewards[..., 0] + g * alive[..., 0] * (rewards[..., 1] + g * alive[..., 1] * target_outputs)

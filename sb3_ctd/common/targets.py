@@ -1,0 +1,34 @@
+"""Return maths shared by the learners: masked means and n-step returns on padded episode batches."""
+
+from __future__ import annotations
+
+import torch as th
+
+
+def masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
+    """Mean of ``values`` over the steps that exist (``mask``), 0 for an empty mask."""
+    mask = mask.to(values.dtype)
+    return (values * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def n_step_returns(
+    rewards: th.Tensor, dones: th.Tensor, next_values: th.Tensor, gamma: float, n_steps: int
+) -> th.Tensor:
+    """``G_t = sum_{i<n} gamma^i r_{t+i} + gamma^n V(o_{t+n})``, cut at the episode's end, ``(B, T)``.
+
+    ``next_values[:, t]`` is ``V(o_{t+1})``; ``dones[:, t]`` says step t ended the episode (every
+    stored episode ends with one, so steps past it, padding included, never enter a sum). The
+    sums are one banded matrix product rather than a Python loop over ``n_steps``.
+    """
+    horizon = rewards.shape[1]
+    done = dones.to(rewards.dtype)
+    ended = th.cumsum(done, 1)  # episode ends at or before t
+    rewards = rewards * (ended - done == 0)  # nothing after the end enters a sum
+    steps = th.arange(horizon, device=rewards.device)
+    lag = steps[:, None] - steps[None, :]  # [i, t] = i - t
+    in_window = (lag >= 0) & (lag < n_steps)
+    weights = th.where(in_window, gamma ** lag.clamp_min(0).to(rewards.dtype), 0.0)
+    returns = rewards @ weights
+    last = (steps + n_steps - 1).clamp_max(horizon - 1).expand_as(rewards)  # the window's last step
+    alive = (ended.gather(1, last) - (ended - done) == 0).to(rewards.dtype)  # no end in the window
+    return returns + alive * gamma**n_steps * next_values.gather(1, last)
