@@ -257,7 +257,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
-        self.set_random_seed(self.seed)  # also the learner's own generator (exploration, replay)
+        if "_rng" not in self.__dict__:  # load() restored the generator: the run goes on, not over
+            self.set_random_seed(self.seed)  # also the learner's own generator (exploration, replay)
         if self.env is not None:
             self.maze_config = self._env_config()
         if self.maze_config is None:

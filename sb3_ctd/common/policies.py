@@ -136,6 +136,7 @@ class MlpLstmPolicy(BasePolicy):
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.requires_grad_(False)
         self.q_net_target.train(False)
+        self._make_extra_modules()
         # fused: Adam's whole step in one kernel, 2.7x cheaper than foreach on this CPU (0.46 ms)
         optimizer_kwargs = (
             {"fused": True, **self.optimizer_kwargs}
@@ -145,6 +146,10 @@ class MlpLstmPolicy(BasePolicy):
         self.optimizer = self.optimizer_class(
             self.trainable_parameters(), lr=lr_schedule(1), **optimizer_kwargs
         )
+
+    def _make_extra_modules(self) -> None:
+        """Build further trained modules and their targets (a mixer, say) before the optimizer is
+        made; list them in :meth:`target_pairs`."""
 
     def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
         """Every trained module with its target copy. A subclass that adds a trained module (a
