@@ -8,6 +8,8 @@ import gymnasium as gym
 from sb3_ctd.common.callbacks import CTDEvalCallback
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.ctdl import CTDL
+from sb3_ctd.ctdul import CTDUL
+from sb3_ctd.dial import DIAL
 from sb3_ctd.envs import (
     Booth,
     JointActionWrapper,
@@ -42,6 +44,8 @@ __all__ = [
     "Booth",
     "CTDEvalCallback",
     "CTDL",
+    "CTDUL",
+    "DIAL",
     "IQL",
     "IQLMI",
     "JointActionWrapper",

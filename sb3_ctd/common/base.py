@@ -274,6 +274,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self._collector = None
         self._lstm_states: LSTMStates | None = None
         self._delivery_window: deque[float] = deque(maxlen=self._stats_window_size)
+        self._delivery_exit_window: deque[float] = deque(maxlen=self._stats_window_size)
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed SB3's generators and the learner's own (exploration, replay sampling, fictitious draws)."""
@@ -359,9 +360,16 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         The time limit counts as terminal: the limit is part of the task and the recurrent agents
         can count steps, so bootstrapping past it would value steps that cannot happen.
         """
+        return self._double_q_targets(batch, q_online, target_outputs, self.n_steps)
+
+    def _double_q_targets(
+        self, batch: EpisodeBatch, q_online: th.Tensor, target_q: th.Tensor, n_steps: int
+    ) -> th.Tensor:
+        """``n_steps`` double-Q targets of :meth:`_rewards`, bootstrapped on the target Q-values
+        ``target_q`` of ``o_{t+1}`` at the online argmax."""
         best = q_online[:, 1:].argmax(-1, keepdim=True)
-        next_value = target_outputs.gather(-1, best).squeeze(-1)
-        return n_step_returns(self._rewards(batch), batch.dones, next_value, self.gamma, self.n_steps)
+        next_value = target_q.gather(-1, best).squeeze(-1)
+        return n_step_returns(self._rewards(batch), batch.dones, next_value, self.gamma, n_steps)
 
     def _unroll(self, batch: EpisodeBatch, agent: str, observations: th.Tensor | None = None) -> CNetOutput:
         """Agent ``agent``'s online network over the batch's episodes (batch-first), from a zero
@@ -467,7 +475,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         for i in finished:
             episode = self._collector.finish(int(i), infos[i]["terminal_observation"])
             self._store_episode(episode)
-            self._delivery_window.append(float(episode["message_delivered"].any()))
+            delivered = bool(episode["message_delivered"].any())
+            self._delivery_window.append(float(delivered))
+            self._delivery_exit_window.append(float(delivered and bool(episode["terminated"].any())))
         self._episode_num += len(finished)
         self._last_obs = new_obs
         self._last_episode_starts = dones
@@ -514,6 +524,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             )
             if reset_num_timesteps:
                 self._delivery_window.clear()
+                self._delivery_exit_window.clear()
             callback.on_training_start(locals(), globals())
             last_logged = self._episode_num
             while self.num_timesteps < total_timesteps:
@@ -537,6 +548,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
         if self._delivery_window:
             self.logger.record("rollout/delivery_rate", float(np.mean(self._delivery_window)))
+            # episodes with a delivered message that then ended by an exit: what utilization needs
+            self.logger.record("rollout/delivery_exit_rate", float(np.mean(self._delivery_exit_window)))
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
         self.logger.record("time/fps", fps)
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
@@ -556,10 +569,14 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         save_to_pkl(path, self.replay_buffer, self.verbose)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        self.replay_buffer = self._read_replay(path)
+
+    def _read_replay(self, path: str | pathlib.Path | io.BufferedIOBase) -> EpisodeReplayBuffer:
+        """An episode replay read from ``path``, refused unless it has this model's fields."""
         buffer = load_from_pkl(path, self.verbose)
         if not isinstance(buffer, EpisodeReplayBuffer) or buffer.fields != self.replay_buffer.fields:
             raise ValueError(f"{path}: not an episode replay of this model (fields differ)")
-        self.replay_buffer = buffer
+        return buffer
 
     @classmethod
     def load(

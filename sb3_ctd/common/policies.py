@@ -12,6 +12,16 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
 AGENTS = ("sender", "receiver")
+#: The sender's two hint actions (HINT-UP, HINT-DOWN), in the action order of the env.
+HINT_ACTIONS = (5, 6)
+
+
+def hints_from_messages(sender_actions: np.ndarray, messages: np.ndarray) -> np.ndarray:
+    """DIAL's discretised message at execution: where the sender's Q-head picks a hint, the hint
+    sent is HINT-DOWN if its real-valued message is > 0, else HINT-UP; other actions stay."""
+    sender_actions = np.asarray(sender_actions)
+    hint = np.where(np.asarray(messages) > 0, HINT_ACTIONS[1], HINT_ACTIONS[0])
+    return np.where(np.isin(sender_actions, HINT_ACTIONS), hint, sender_actions)
 
 
 class LSTMStates(NamedTuple):
@@ -101,6 +111,9 @@ class MlpLstmPolicy(BasePolicy):
 
     :param temperature: the Boltzmann temperature of :meth:`action_probabilities` (the policy's
         distribution, softmax of Q over the temperature).
+
+    ``message_hints`` (an attribute, False by default; DIAL learners set it) makes :meth:`predict`
+    choose the sender's hint by the sign of its message (:func:`hints_from_messages`).
     """
 
     def __init__(
@@ -131,6 +144,7 @@ class MlpLstmPolicy(BasePolicy):
         self.hidden_size = hidden_size
         self.temperature = float(temperature)
         self.n_actions = [int(n) for n in action_space.nvec]
+        self.message_hints = False
         self.q_net = self._make_networks()
         self.q_net_target = self._make_networks()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
@@ -258,12 +272,16 @@ class MlpLstmPolicy(BasePolicy):
 
         Greedy when ``deterministic``, else sampled from :meth:`probabilities`.
         """
-        probs, q_values, new_state, vectorized = self._forward_numpy(observation, state, episode_start)
+        probs, q_values, messages, new_state, vectorized = self._forward_numpy(
+            observation, state, episode_start
+        )
         if deterministic:
             actions = q_values.argmax(-1)
         else:
             flat = th.as_tensor(probs).flatten(0, -2)
             actions = th.multinomial(flat, 1).view(probs.shape[:-1]).numpy()
+        if self.message_hints:
+            actions[:, 0] = hints_from_messages(actions[:, 0], messages)
         if not vectorized:
             actions = actions[0]
         return actions, new_state
@@ -275,19 +293,20 @@ class MlpLstmPolicy(BasePolicy):
         episode_start: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
         """The policy's action distribution ``(n_envs, 2, n_actions)`` and the next state."""
-        probs, _, new_state, _ = self._forward_numpy(observation, state, episode_start)
+        probs, _, _, new_state, _ = self._forward_numpy(observation, state, episode_start)
         return probs, new_state
 
     def _forward_numpy(self, observation, state, episode_start):
         self.set_training_mode(False)
         obs_tensor, lstm_state, starts, vectorized = self._prepare(observation, state, episode_start)
         with th.no_grad():
-            q, _, new_state = self.step(obs_tensor, lstm_state, starts)
+            q, messages, new_state = self.step(obs_tensor, lstm_state, starts)
             q_values = th.stack([q[a] for a in AGENTS], dim=1)  # (n, 2, n_actions)
             probs = self.probabilities(q_values)
         return (
             probs.cpu().numpy(),
             q_values.cpu().numpy(),
+            messages[AGENTS[0]].cpu().numpy(),
             (new_state.h.cpu().numpy(), new_state.c.cpu().numpy()),
             vectorized,
         )

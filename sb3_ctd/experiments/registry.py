@@ -24,6 +24,8 @@ import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd.common.base import read_saved_data
 from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
+from sb3_ctd.ctdul import CTDUL
+from sb3_ctd.dial import DIAL
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.iql import IQL, IQLMI
 from sb3_ctd.obl import OBL
@@ -79,6 +81,26 @@ register_algorithm(
     ),
 )
 register_algorithm("ctdl", AlgorithmSpec(CTDL, description="cheap talk discovery learning (OBL + MI)"))
+register_algorithm("dial", AlgorithmSpec(DIAL, description="IQL + DIAL over delivered episodes"))
+register_algorithm(
+    "ctdul", AlgorithmSpec(CTDUL, description="cheap talk discovery and utilization (CTDL, then IQL + DIAL)")
+)
+register_algorithm(
+    "obl_dial",
+    AlgorithmSpec(
+        CTDUL, kwargs={"beta": 0.0, "kappa": 0.0}, description="ablation: OBL, then IQL + DIAL (no MI)"
+    ),
+)
+register_algorithm(
+    "ctdl_iql",
+    AlgorithmSpec(CTDUL, kwargs={"dial": False}, description="ablation: OBL + MI, then IQL (no DIAL)"),
+)
+register_algorithm(
+    "iql_mi_dial",
+    AlgorithmSpec(
+        CTDUL, kwargs={"discovery_targets": "iql"}, description="ablation: IQL + MI, then IQL + DIAL (no OBL)"
+    ),
+)
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:

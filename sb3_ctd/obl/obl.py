@@ -75,7 +75,15 @@ class OBL(RecurrentMultiAgentAlgorithm):
         return fields
 
     # ------------------------------------------------------------------ rollout: fictitious steps
+    @property
+    def _fictitious_targets(self) -> bool:
+        """Whether the targets are OBL's (a learner that switches to other targets skips the
+        simulation of fictitious steps, whose stored fields then stay 0)."""
+        return True
+
     def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
+        if not self._fictitious_targets:
+            return {}
         assert self.env is not None
         n_envs = self.env.num_envs
         real = MazeState(*map(np.stack, zip(*self.env.get_attr("maze_state"))))

@@ -1,0 +1,3 @@
+from sb3_ctd.ctdul.ctdul import CTDUL
+
+__all__ = ["CTDUL"]

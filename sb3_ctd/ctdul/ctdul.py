@@ -1,0 +1,229 @@
+"""CTDUL: cheap talk discovery and utilization learning (CTDL, then IQL + DIAL)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, check_non_negative, check_probability
+from sb3_ctd.common.buffers import EpisodeBatch
+from sb3_ctd.common.dial import DIALAlgorithm
+from sb3_ctd.common.evaluation import evaluate
+from sb3_ctd.common.policies import AGENTS, CNetOutput
+from sb3_ctd.ctdl.ctdl import CTDL
+from sb3_ctd.envs.pbmaze import PBMazeEnv
+
+DISCOVERY, UTILIZATION = "discovery", "utilization"
+
+
+def first_deliveries(delivered: th.Tensor) -> th.Tensor:
+    """``(B, T)`` float: 1 on the first delivered step of each episode, 0 elsewhere."""
+    delivered = delivered.to(th.float32)
+    return delivered * (th.cumsum(delivered, dim=1) == 1)
+
+
+class CTDUL(DIALAlgorithm, CTDL):
+    """Cheap talk discovery and utilization learning (Lo et al. 2023, section 5.2, Algorithm 1).
+
+    Two stages, saved with the model (a resumed run goes on in its stage):
+
+    1. **Discovery**: CTDL (OBL's fictitious targets, the MI reward ``beta`` and the MI loss
+       ``kappa``, Boltzmann play at temperature 0.1). DIAL's replay already collects the episodes
+       with a delivered message.
+    2. **Utilization**: independent Q-learning (double-Q ``iql_n_steps`` targets, epsilon-greedy
+       play) plus DIAL's updates and discretised hints, so that a protocol can form.
+
+    The paper leaves the switch, the reward after it and the exploration unstated; each is a
+    parameter here. ``switch="auto"`` (beyond the paper, which names a fixed switch as its
+    limitation) moves on once discovery is consistent: every ``switch_check_freq`` episodes the
+    greedy policy plays ``switch_check_episodes`` episodes of the maze, and when a message is
+    delivered in at least ``switch_threshold`` of them at ``switch_patience`` checks in a row,
+    utilization starts; ``n_discovery_episodes`` is then the latest switch. ``switch="fixed"``
+    switches after exactly ``n_discovery_episodes`` episodes (the paper's reading).
+
+    :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
+    :param switch: ``"auto"`` or ``"fixed"``.
+    :param switch_threshold: the greedy delivery fraction that counts as consistent discovery.
+    :param switch_patience: consecutive checks at or above the threshold before the switch.
+    :param switch_check_freq: episodes between two checks (auto switch).
+    :param switch_check_episodes: greedy episodes per check.
+    :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
+        the paper's IQL + MI + DIAL ablation).
+    :param dial: DIAL's updates and hints after the switch (False: the OBL + MI, then IQL ablation).
+    :param iql_n_steps: length of the IQL targets' reward sums (20: Monte-Carlo within an episode).
+    :param utilization_beta: the MI reward's weight after the switch (0: the task reward only).
+    :param delivery_bonus: a team reward after the switch on the first delivered message of each
+        episode (once: it pays both agents for meeting while a protocol forms, but not for
+        staying on the booths after the message).
+    :param exploration_initial_eps: epsilon at the switch (discovery plays OBL's Boltzmann policy).
+    :param exploration_final_eps: the floor of epsilon.
+    :param exploration_decay: epsilon falls by this much per env step after the switch.
+    :param beta: MI reward factor during discovery (the paper: 2.0).
+    :param kappa: MI loss factor during discovery (the paper: 1.0).
+    :param alpha: entropy factor during discovery (the paper: 0.0).
+    :param dial_buffer_size: capacity of DIAL's replay of delivered episodes, in transitions.
+    :param dial_batch_size: episodes per DIAL update.
+    :param dru_sigma: std of the DRU's training noise.
+    :param message_scale: the message's scale before the DRU.
+    """
+
+    def __init__(
+        self,
+        policy,
+        env,
+        n_discovery_episodes: int = 5_000,
+        switch: str = "auto",
+        switch_threshold: float = 0.9,
+        switch_patience: int = 3,
+        switch_check_freq: int = 100,
+        switch_check_episodes: int = 20,
+        discovery_targets: str = "obl",
+        dial: bool = True,
+        iql_n_steps: int = 20,
+        utilization_beta: float = 0.0,
+        delivery_bonus: float = 0.5,
+        exploration_initial_eps: float = 0.3,
+        exploration_final_eps: float = 0.05,
+        exploration_decay: float = 2e-6,
+        **kwargs: Any,
+    ):
+        if switch not in ("auto", "fixed"):
+            raise ValueError(f"switch must be 'auto' or 'fixed', got {switch!r}")
+        if discovery_targets not in ("obl", "iql"):
+            raise ValueError(f"discovery_targets must be 'obl' or 'iql', got {discovery_targets!r}")
+        for name, value in (
+            ("n_discovery_episodes", n_discovery_episodes),
+            ("switch_patience", switch_patience),
+            ("switch_check_freq", switch_check_freq),
+            ("switch_check_episodes", switch_check_episodes),
+            ("iql_n_steps", iql_n_steps),
+        ):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int)
+                or value < (0 if name == "n_discovery_episodes" else 1)
+            ):
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        check_probability(switch_threshold=switch_threshold)
+        check_non_negative(utilization_beta=utilization_beta, delivery_bonus=delivery_bonus)
+        self.n_discovery_episodes = n_discovery_episodes
+        self.switch = switch
+        self.switch_threshold = float(switch_threshold)
+        self.switch_patience = switch_patience
+        self.switch_check_freq = switch_check_freq
+        self.switch_check_episodes = switch_check_episodes
+        self.discovery_targets = discovery_targets
+        self.dial = bool(dial)
+        self.iql_n_steps = iql_n_steps
+        self.utilization_beta = float(utilization_beta)
+        self.delivery_bonus = float(delivery_bonus)
+        self.stage = DISCOVERY
+        self.switch_episode: int | None = None
+        self._switch_timestep = 0
+        self._switch_checks: list[float] = []
+        super().__init__(
+            policy,
+            env,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            exploration_decay=exploration_decay,
+            **kwargs,
+        )
+
+    # ------------------------------------------------------------------ stages
+    @property
+    def dial_active(self) -> bool:
+        return self.dial and self.stage == UTILIZATION
+
+    @property
+    def _fictitious_targets(self) -> bool:
+        return self.stage == DISCOVERY and self.discovery_targets == "obl"
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_check_env"]
+
+    def _on_episodes_finished(self, n_finished: int) -> None:
+        super()._on_episodes_finished(n_finished)
+        if self.stage == DISCOVERY and self._discovery_done(n_finished):
+            self.start_utilization()
+
+    def _discovery_done(self, n_finished: int) -> bool:
+        if self._episode_num >= self.n_discovery_episodes:
+            return True
+        if self.switch == "fixed" or self._episode_num // self.switch_check_freq == (
+            (self._episode_num - n_finished) // self.switch_check_freq
+        ):
+            return False
+        self._switch_checks.append(self.greedy_delivery_fraction())
+        recent = self._switch_checks[-self.switch_patience :]
+        self.logger.record("utilization/switch_check", self._switch_checks[-1])
+        return len(recent) == self.switch_patience and min(recent) >= self.switch_threshold
+
+    def greedy_delivery_fraction(self) -> float:
+        """The fraction of greedy episodes of the model's maze in which a message is delivered."""
+        if getattr(self, "_check_env", None) is None:
+            config = self.maze_config
+            self._check_env = DummyVecEnv([lambda: PBMazeEnv(config)])
+        metrics = evaluate(self, self._check_env, self.switch_check_episodes, seed=self._episode_num)
+        self.policy.set_training_mode(True)
+        return float(metrics["delivery_fraction"])
+
+    def start_utilization(self) -> None:
+        """Switch to utilization now: IQL targets, epsilon-greedy play, DIAL (if on)."""
+        self.stage = UTILIZATION
+        self.switch_episode = self._episode_num
+        self._switch_timestep = self.num_timesteps
+        self.policy.message_hints = self.dial_active
+        for buffer in (self.replay_buffer, self.dial_replay_buffer):
+            buffer.clear_cache()  # the cached target outputs were OBL's
+        self.logger.record("utilization/switch_episode", self._episode_num)
+        if self.verbose >= 1:
+            print(f"CTDUL: utilization from episode {self._episode_num}")
+
+    # ------------------------------------------------------------------ behaviour
+    @property
+    def exploration_rate(self) -> float:
+        """0 during discovery (OBL's Boltzmann play); after the switch, epsilon decays from the
+        switch's env step."""
+        if self.stage == DISCOVERY:
+            return 0.0
+        steps = self.num_timesteps - self._switch_timestep
+        return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
+
+    def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
+        if self.stage == DISCOVERY:
+            return super()._exploit_actions(q_values)
+        return np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
+
+    # ------------------------------------------------------------------ targets and losses
+    def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
+        if self._fictitious_targets:
+            return super()._target_outputs(batch, agent_index)
+        return RecurrentMultiAgentAlgorithm._target_outputs(self, batch, agent_index)
+
+    def _td_targets(
+        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
+    ) -> th.Tensor:
+        if self._fictitious_targets:
+            return super()._td_targets(batch, agent_index, q_online, target_outputs)
+        return self._double_q_targets(batch, q_online, target_outputs, self.iql_n_steps)
+
+    def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
+        if self.stage == DISCOVERY:
+            return super()._rewards(batch)
+        delivered = batch.extras["message_delivered"] & batch.mask
+        return (
+            batch.rewards
+            + self.utilization_beta * batch.extras["mi"]
+            + self.delivery_bonus * first_deliveries(delivered)
+        )
+
+    def _mi_losses(self, batch: EpisodeBatch, sender: CNetOutput) -> dict[str, th.Tensor]:
+        return super()._mi_losses(batch, sender) if self.stage == DISCOVERY else {}
+
+    def _dump_logs(self) -> None:
+        self.logger.record("utilization/stage", float(self.stage == UTILIZATION))
+        super()._dump_logs()

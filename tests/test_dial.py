@@ -1,0 +1,177 @@
+"""DIAL and CTDUL: the live message's gradient path, the DRU, the hints, both replays, the stages."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+import sb3_ctd  # noqa: F401  (registers the environments)
+from sb3_ctd import CTDUL, DIAL
+from sb3_ctd.common.dial import dru, with_live_tokens
+from sb3_ctd.common.policies import hints_from_messages
+from sb3_ctd.ctdul.ctdul import first_deliveries
+
+TINY = {"learning_starts": 50, "batch_size": 4, "dial_batch_size": 4}
+
+
+def spbmaze() -> gym.Env:
+    return gym.make("sb3_ctd/SPBMaze-v0")
+
+
+def on_booths() -> gym.Env:
+    """SPBMaze with both agents starting on their booths (the channel given)."""
+    config = spbmaze().unwrapped.config.replace(sender_start=(7, 1), receiver_start=(0, 1))
+    return gym.make("sb3_ctd/PBMaze-v0", config=config)
+
+
+def filled_dial(**kwargs) -> DIAL:
+    """A DIAL model whose DIAL replay holds delivered episodes (random play from the booths)."""
+    model = DIAL("MlpLstmPolicy", on_booths(), seed=0, **{**TINY, **kwargs})
+    model.learning_starts = 10**6  # random play only: fill the replays without training
+    model.learn(400)
+    assert len(model.dial_replay_buffer) > 0
+    return model
+
+
+def message_head_gradient(model: DIAL, batch) -> th.Tensor:
+    model.policy.q_net.zero_grad()
+    online = model._dial_unroll(batch)
+    loss = model._td_losses(batch, online, model.dial_replay_buffer)["receiver_td_loss"]
+    loss.backward()
+    grad = model.policy.q_net["sender"].message.weight.grad
+    return th.zeros(1) if grad is None else grad.abs().sum()
+
+
+def test_the_receivers_loss_trains_the_senders_message_head_through_delivered_steps_only():
+    model = filled_dial(dru_sigma=0.0)
+    batch = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
+    assert batch.extras["message_delivered"].any()
+    assert message_head_gradient(model, batch) > 0
+    no_flags = batch._replace(extras={**batch.extras, "message_delivered": th.zeros_like(batch.mask)})
+    assert message_head_gradient(model, no_flags) == 0.0
+
+
+def test_live_tokens_replace_exactly_the_step_after_each_delivery():
+    obs = th.zeros(1, 4, 3)
+    obs[0, 2, -1] = 1.0  # the stored token after step 1
+    delivered = th.tensor([[False, True, False]])
+    live = th.tensor([[0.3, -0.7, 0.9]], requires_grad=True)
+    out = with_live_tokens(obs, delivered, live)
+    assert out[0, :, -1].tolist() == pytest.approx([0.0, 0.0, -0.7, 0.0])
+    assert th.equal(out[..., :-1], obs[..., :-1])
+    out[0, :, -1].sum().backward()
+    assert live.grad.tolist() == [[0.0, 1.0, 0.0]]
+
+
+def test_dru_in_training_and_at_execution():
+    m = th.tensor([-3.0, -0.1, 0.2, 4.0])
+    th.testing.assert_close(dru(m, sigma=0.0), 2 * th.sigmoid(m) - 1)
+    th.testing.assert_close(dru(m, sigma=0.0, scale=5.0), 2 * th.sigmoid(5 * m) - 1)
+    assert dru(m, sigma=2.0, training=False).tolist() == [-1.0, -1.0, 1.0, 1.0]
+    th.manual_seed(0)
+    noisy = dru(th.zeros(20_000), sigma=2.0)
+    assert noisy.abs().max() < 1 and abs(noisy.mean()) < 0.02 and noisy.std() > 0.5
+
+
+def test_hints_follow_the_sign_of_the_message_and_other_actions_stay():
+    actions = np.array([5, 6, 5, 6, 0, 4])
+    messages = np.array([0.5, 0.5, -0.5, -0.5, 0.5, -0.5])
+    np.testing.assert_array_equal(hints_from_messages(actions, messages), [6, 6, 5, 5, 0, 4])
+
+
+def test_a_dial_model_hints_by_its_message_in_predict_and_rollout():
+    model = filled_dial()
+    obs, _ = spbmaze().reset(seed=0)
+    with th.no_grad():  # the Q-head picks HINT-UP, the message says down
+        model.policy.q_net["sender"].advantage.bias.copy_(th.tensor([0, 0, 0, 0, 0, 100.0, 0]))
+        model.policy.q_net["sender"].message.bias.fill_(10.0)
+    action, _ = model.predict(obs, deterministic=True)
+    assert action[0] == 6
+    model.policy.message_hints = False
+    assert model.predict(obs, deterministic=True)[0][0] == 5
+
+
+def test_first_deliveries():
+    delivered = th.tensor([[False, True, True, False], [False, False, False, False]])
+    assert first_deliveries(delivered).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
+
+
+def test_save_and_load_keep_both_replays(tmp_path):
+    model = filled_dial()
+    model.save(tmp_path / "dial.zip")
+    model.save_replay_buffer(tmp_path / "replay.pkl")
+    assert (tmp_path / "replay.dial.pkl").exists()
+    loaded = DIAL.load(tmp_path / "dial.zip", env=on_booths())
+    loaded.load_replay_buffer(tmp_path / "replay.pkl")
+    assert len(loaded.dial_replay_buffer) == len(model.dial_replay_buffer)
+    assert len(loaded.replay_buffer) == len(model.replay_buffer)
+    assert loaded.policy.message_hints
+
+
+# ---------------------------------------------------------------------------- CTDUL
+def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_path):
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=20, switch="fixed", **TINY)
+    model.learn(150)
+    assert model.stage == "discovery" and not model.policy.message_hints and model.exploration_rate == 0
+    model.learn(600, reset_num_timesteps=False)
+    assert model.stage == "utilization" and model.switch_episode == 20
+    assert model.policy.message_hints and model.exploration_rate == pytest.approx(0.3, abs=0.01)
+    assert not model._fictitious_targets
+    model.save(tmp_path / "ctdul.zip")
+    loaded = CTDUL.load(tmp_path / "ctdul.zip", env=spbmaze())
+    assert loaded.stage == "utilization" and loaded.switch_episode == 20 and loaded.policy.message_hints
+
+
+def test_ctdul_targets_and_rewards_change_with_the_stage():
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.5, **TINY)
+    model.learning_starts = 10**6
+    model.learn(400)
+    batch = model.replay_buffer.sample(8, model._rng)
+    discovery = model._rewards(batch)
+    th.testing.assert_close(discovery, batch.rewards + 2.0 * batch.extras["mi"])
+    assert model._target_outputs(batch, 0).shape == batch.rewards.shape  # OBL's bootstrap per step
+    model.start_utilization()
+    delivered = batch.extras["message_delivered"] & batch.mask
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered))
+    assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
+
+
+def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
+    model = CTDUL(
+        "MlpLstmPolicy",
+        spbmaze(),
+        seed=0,
+        switch_check_freq=5,
+        switch_patience=2,
+        switch_threshold=0.5,
+        **TINY,
+    )
+    fractions = iter([0.6, 0.2, 0.7, 0.9])
+    model.greedy_delivery_fraction = lambda: next(fractions)
+    model.learn(1500, callback=None)
+    assert model.stage == "utilization"
+    assert model._switch_checks == [0.6, 0.2, 0.7, 0.9] and model.switch_episode == 20
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"switch": "sometimes"},
+        {"discovery_targets": "qmix"},
+        {"switch_threshold": 1.5},
+        {"delivery_bonus": -1},
+    ],
+)
+def test_bad_ctdul_settings_are_named(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        CTDUL("MlpLstmPolicy", spbmaze(), **kwargs)
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"dru_sigma": -1.0}, {"dial_buffer_size": 0}, {"message_scale": float("nan")}]
+)
+def test_bad_dial_settings_are_named(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        DIAL("MlpLstmPolicy", spbmaze(), **kwargs)
