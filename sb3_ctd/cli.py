@@ -56,6 +56,8 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
         "the sender's policy on the live channel (bar plot)",
     ),
     "booths": ("sb3_ctd.experiments.booths", "MPBMaze: steps on each booth for task reward, IR and MI"),
+    "ctu": ("sb3_ctd.experiments.ctu", "cheap talk utilization on SPBMaze: task return (paper figure)"),
+    "ctu-ablation": ("sb3_ctd.experiments.ctu_ablation", "CTDUL's ablations on SPBMaze (paper figure)"),
 }
 #: Evaluation runs this many envs in lockstep at most (one batched forward pass per step).
 MAX_EVAL_ENVS = 10
