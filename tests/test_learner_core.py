@@ -214,3 +214,20 @@ def test_set_env_and_load_refuse_another_maze(tmp_path):
     with pytest.raises(ValueError, match="maze differs"):
         OBL.load(tmp_path / "obl.zip", env=gym.make("sb3_ctd/MPBMaze-v0", noise=0.1))
     assert np.isclose(OBL.load(tmp_path / "obl.zip").maze_config.booths[2].noise, 0.5)
+
+
+# ---------------------------------------------------------------------------- documentation
+@pytest.mark.parametrize("cls", [IQL, OBL, CTDL, sb3_ctd.IQLMI, sb3_ctd.DIAL, sb3_ctd.CTDUL])
+def test_every_constructor_parameter_is_documented_in_the_class_docstring(cls):
+    import inspect
+
+    names = {
+        name
+        for klass in cls.__mro__
+        if "__init__" in vars(klass) and issubclass(klass, sb3_ctd.common.base.RecurrentMultiAgentAlgorithm)
+        for name, p in inspect.signature(vars(klass)["__init__"]).parameters.items()
+        if p.kind is p.POSITIONAL_OR_KEYWORD and name not in ("self", "_init_setup_model")
+    }
+    missing = sorted(name for name in names if f":param {name}:" not in cls.__doc__)
+    assert not missing, f"{cls.__name__} does not document {missing}"
+    assert ":param kwargs" not in cls.__doc__

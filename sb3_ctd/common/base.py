@@ -53,6 +53,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.belief import sample_categorical
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
+from sb3_ctd.common.docs import with_inherited_parameters
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.envs.config import PBMazeConfig
@@ -149,6 +150,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
     policy: MlpLstmPolicy
     replay_buffer: EpisodeReplayBuffer
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.__doc__ = with_inherited_parameters(cls, RecurrentMultiAgentAlgorithm)
 
     def __init__(
         self,

@@ -52,7 +52,6 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
     :param dru_sigma: std of the DRU's training noise (the paper does not give it).
     :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
         small message move the receiver's input further).
-    :param kwargs: the other base's parameters.
     """
 
     def __init__(

@@ -35,7 +35,6 @@ class MIShapingAlgorithm(RecurrentMultiAgentAlgorithm):
     :param beta: weight of the MI reward.
     :param kappa: weight of the MI loss.
     :param alpha: weight of the entropy bonus on the sender's policy.
-    :param kwargs: the other base's parameters.
     """
 
     def __init__(self, policy, env, beta: float = 2.0, kappa: float = 1.0, alpha: float = 0.0, **kwargs: Any):

@@ -33,7 +33,6 @@ class IQL(RecurrentMultiAgentAlgorithm):
     :param exploration_final_eps: the floor of epsilon (the paper: 0.1).
     :param exploration_decay: epsilon falls by this much per env step (the paper: 1e-5).
     :param n_steps: length of the TD targets' reward sums (20: Monte-Carlo within an episode).
-    :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
     """
 
     def __init__(

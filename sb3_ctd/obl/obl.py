@@ -48,7 +48,6 @@ class OBL(RecurrentMultiAgentAlgorithm):
     what the targets assume of the partner.
 
     :param temperature: Boltzmann temperature of pi_1 (the paper: 0.1).
-    :param kwargs: see :class:`RecurrentMultiAgentAlgorithm`.
     """
 
     def __init__(self, policy, env, temperature: float = 0.1, **kwargs: Any):
