@@ -168,10 +168,14 @@ def plot(
 
 
 def build_parser(
-    prog: str, episodes: int, out: str, baseline_episodes: int | None
+    prog: str, episodes: int, out: str, baseline_episodes: int | None, algorithms: dict[str, str]
 ) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     add_common_arguments(parser, episodes=episodes, out=out)
+    labels = [*algorithms, *(label for label in GIVEN if label not in algorithms)]
+    parser.add_argument(
+        "--algos", nargs="+", default=None, choices=labels, help="a subset of the curves (default: all)"
+    )
     parser.set_defaults(eval_freq=100)
     parser.add_argument(
         "--baseline-episodes",
@@ -194,6 +198,10 @@ def run(
     args = parser.parse_args(argv)
     if args.channel_given:
         algorithms = GIVEN
+    if args.algos:
+        algorithms = {label: algo for label, algo in algorithms.items() if label in args.algos}
+        if not algorithms:
+            parser.error(f"none of {args.algos} is a curve of this experiment")
     start = time.perf_counter()
     jobs = jobs_for(args, algorithms)
     run_jobs(jobs, args.workers, args.ray)
@@ -215,12 +223,12 @@ def run(
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu", 20_000, "outputs/ctu", 5_000)
+    parser = build_parser("sb3-ctd experiment ctu", 20_000, "outputs/ctu", 5_000, BASELINES)
     return run(argv, "ctu", BASELINES, parser)
 
 
 def main_ablation(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu-ablation", 20_000, "outputs/ctu_ablation", None)
+    parser = build_parser("sb3-ctd experiment ctu-ablation", 20_000, "outputs/ctu_ablation", None, ABLATIONS)
     return run(argv, "ctu_ablation", ABLATIONS, parser)
 
 

@@ -1,0 +1,49 @@
+"""The CTU experiments end to end on a tiny budget, and their summary on hand-built evaluations."""
+
+import json
+
+import pytest
+
+from sb3_ctd.cli import main
+from sb3_ctd.experiments.ctu import SOLVED_RUN, channel_given_config, solved_from
+
+TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
+
+
+def test_solved_from_needs_a_run_of_good_evaluations():
+    episodes = list(range(0, 1000, 100))
+    assert solved_from(episodes, [0.0, 1.0, 1.0, 0.5] + [1.0] * SOLVED_RUN + [0.0]) == 400
+    assert solved_from(episodes, [1.0] * (SOLVED_RUN - 1) + [0.0] * 6) is None
+    assert solved_from(episodes, [0.9] * 10) == 0
+
+
+def test_channel_given_config_starts_both_agents_on_their_booths():
+    config = channel_given_config()
+    assert config.sender_start == config.booths[0].position and config.receiver_start == config.receiver_booth
+
+
+@pytest.mark.parametrize("extra", [["--algos", "CTDUL", "IQL"], ["--channel-given", "--algos", "IQL+DIAL"]])
+def test_ctu_experiment(tmp_path, extra):
+    out = tmp_path / "ctu"
+    args = ["experiment", "ctu", *TINY, "--baseline-episodes", "8", "--out", str(out), *extra]
+    assert main(args) == 0
+    assert (out / "ctu.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    result = json.loads((out / "ctu.json").read_text())
+    given = "--channel-given" in extra
+    labels = {"IQL+DIAL"} if given else {"CTDUL", "IQL"}
+    assert set(result["summary"]) == labels and result["channel_given"] == given
+    for label, entry in result["summary"].items():
+        seed = entry["seeds"]["0"]
+        assert -0.5 <= seed["final_greedy_return"] <= 1.0
+        assert len(result["curves"][label]["mean_return"][0]) >= 1
+    if not given:
+        assert result["summary"]["IQL"]["seeds"]["0"]["episodes"] <= 8 + 2
+        assert result["summary"]["CTDUL"]["seeds"]["0"]["episodes"] >= 16 - 4
+
+
+def test_ctu_ablation_experiment(tmp_path):
+    out = tmp_path / "abl"
+    args = ["experiment", "ctu-ablation", *TINY, "--algos", "OBL+DIAL", "IQL+MI+DIAL", "--out", str(out)]
+    assert main(args) == 0
+    result = json.loads((out / "ctu_ablation.json").read_text())
+    assert set(result["summary"]) == {"IQL+MI+DIAL", "OBL+DIAL"}
