@@ -33,7 +33,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_ctd
 from sb3_ctd import CTDL, IQL, OBL
-from sb3_ctd.experiments.registry import make_env
+from sb3_ctd.registry import make_env
 
 EPISODES = 12_000
 

@@ -43,7 +43,7 @@ from sb3_ctd import __version__
 from sb3_ctd.common.callbacks import CTDEvalCallback, EpisodeCheckpointCallback, write_json_atomic
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.envs.core import ACTION_NAMES
-from sb3_ctd.experiments import registry
+from sb3_ctd import registry
 
 PROG = "sb3-ctd"
 #: ``sb3-ctd experiment NAME``: module path of a ``main(argv)`` and a help line. Experiments parse

@@ -18,7 +18,7 @@ import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL
 from sb3_ctd.common.base import n_step_returns
 from sb3_ctd.common.policies import AGENTS
-from sb3_ctd.experiments.registry import make_env, make_model
+from sb3_ctd.registry import make_env, make_model
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
 # make small LSTM updates 20x slower

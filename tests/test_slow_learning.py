@@ -14,7 +14,7 @@ import torch as th
 from stable_baselines3.common.callbacks import CallbackList, StopTrainingOnMaxEpisodes
 
 from sb3_ctd import IQL, CTDEvalCallback, evaluate
-from sb3_ctd.experiments.registry import make_env
+from sb3_ctd.registry import make_env
 
 th.set_num_threads(1)
 

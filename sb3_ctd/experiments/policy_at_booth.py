@@ -23,7 +23,7 @@ from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, NOOP, Maze
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.experiments import ctd, plotting
-from sb3_ctd.experiments.registry import load_model
+from sb3_ctd.registry import load_model
 from sb3_ctd.experiments.runner import (
     run_jobs,
     write_results,
