@@ -4,10 +4,14 @@ An entry is a class, the hyper-parameters that distinguish it from the class def
 env overrides that define it: the paper's IQL + IR is IQL on a maze with
 ``use_intermediate_reward=True``, so ``iql_ir`` changes the env, not the learner. New learners
 (QMIX, MAA2C, SI, DIAL, CTDUL) join with :func:`register_algorithm`.
+
+Each entry has one name (``iql_ir``: run directories, ``config.json``) and one display label
+(``IQL+IR``: figures and result files); the command line accepts either, in any case.
 """
 
 from __future__ import annotations
 
+import difflib
 import inspect
 import zipfile
 from collections.abc import Mapping
@@ -21,7 +25,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.common.base import read_saved_data
+from sb3_ctd.common.base import _saved_algorithm, read_saved_data
 from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.envs.config import PBMazeConfig
@@ -36,6 +40,7 @@ class AlgorithmSpec:
     """One registry entry.
 
     :param cls: the algorithm class.
+    :param label: the name figures and result files show (``IQL+IR``).
     :param kwargs: hyper-parameters passed to ``cls`` on top of its defaults.
     :param env_overrides: PBMaze config fields the algorithm's training env must have.
     :param description: one line for ``sb3-ctd train --help``.
@@ -43,6 +48,7 @@ class AlgorithmSpec:
     """
 
     cls: type[BaseAlgorithm]
+    label: str
     kwargs: Mapping[str, Any] = field(default_factory=dict)
     env_overrides: Mapping[str, Any] = field(default_factory=dict)
     description: str = ""
@@ -53,39 +59,62 @@ ALGORITHMS: dict[str, AlgorithmSpec] = {}
 
 
 def register_algorithm(name: str, spec: AlgorithmSpec) -> None:
-    if name in ALGORITHMS:
-        raise ValueError(f"algorithm {name!r} is already registered")
+    """Add an entry; its name and label must not be taken (case-insensitively) by another one."""
+    taken = {key.lower() for known, other in ALGORITHMS.items() for key in (known, other.label)}
+    for key in (name, spec.label):
+        if key.lower() in taken:
+            raise ValueError(f"algorithm {key!r} is already registered")
     ALGORITHMS[name] = spec
 
 
-register_algorithm("iql", AlgorithmSpec(IQL, description="independent recurrent Q-learning"))
+register_algorithm("iql", AlgorithmSpec(IQL, "IQL", description="independent recurrent Q-learning"))
 register_algorithm(
     "iql_ir",
     AlgorithmSpec(
         IQL,
+        "IQL+IR",
         env_overrides={"use_intermediate_reward": True},
         description="IQL + intermediate reward on every live-channel step",
     ),
 )
 register_algorithm(
     "iql_mi",
-    AlgorithmSpec(IQL, kwargs={"beta": 2.0, "kappa": 1.0}, description="IQL + MI reward and MI loss"),
+    AlgorithmSpec(
+        IQL, "IQL+MI", kwargs={"beta": 2.0, "kappa": 1.0}, description="IQL + MI reward and MI loss"
+    ),
 )
-register_algorithm("obl", AlgorithmSpec(OBL, description="off-belief learning, exact pi_0 belief"))
+register_algorithm("obl", AlgorithmSpec(OBL, "OBL", description="off-belief learning, exact pi_0 belief"))
 register_algorithm(
     "obl_ir",
     AlgorithmSpec(
-        OBL, env_overrides={"use_intermediate_reward": True}, description="OBL + intermediate reward"
+        OBL,
+        "OBL+IR",
+        env_overrides={"use_intermediate_reward": True},
+        description="OBL + intermediate reward",
     ),
 )
-register_algorithm("ctdl", AlgorithmSpec(CTDL, description="cheap talk discovery learning (OBL + MI)"))
+register_algorithm(
+    "ctdl", AlgorithmSpec(CTDL, "CTDL", description="cheap talk discovery learning (OBL + MI)")
+)
+
+
+def canonical_name(name: str) -> str:
+    """The registry name of ``name``, itself a registry name or a label in any case (``IQL+IR``,
+    ``iql_ir`` and ``Iql_Ir`` are all ``iql_ir``)."""
+    for known, spec in ALGORITHMS.items():
+        if name.lower() in (known.lower(), spec.label.lower()):
+            return known
+    raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(ALGORITHMS)}")
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:
-    try:
-        return ALGORITHMS[name]
-    except KeyError:
-        raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(ALGORITHMS)}") from None
+    """The entry of ``name`` (a registry name or a label, see :func:`canonical_name`)."""
+    return ALGORITHMS[canonical_name(name)]
+
+
+def label(name: str) -> str:
+    """The display label of ``name`` (``iql_ir`` -> ``IQL+IR``)."""
+    return get_algorithm(name).label
 
 
 def algorithm_class(class_name: str) -> type[BaseAlgorithm]:
@@ -147,7 +176,8 @@ def make_model(name: str, env: VecEnv | gym.Env, seed: int | None = None, **over
     The env must carry the algorithm's env overrides (build it with ``make_env(..., algo=name)``):
     ``iql_ir`` on a maze without the intermediate reward would silently be plain IQL.
     """
-    spec = get_algorithm(name)
+    name, spec = canonical_name(name), get_algorithm(name)
+    check_hyperparameter_names(name, overrides)
     vec_env = env if isinstance(env, VecEnv) else None
     config = maze_config(vec_env) if vec_env is not None else getattr(env.unwrapped, "config", None)
     for key, value in spec.env_overrides.items():
@@ -159,16 +189,35 @@ def make_model(name: str, env: VecEnv | gym.Env, seed: int | None = None, **over
         raise ValueError(f"{name}: bad hyper-parameters {overrides}: {error}") from error
 
 
+def constructor_parameters(cls: type[BaseAlgorithm]) -> list[str]:
+    """The keyword arguments ``cls`` takes, over its class chain (``IQL`` passes ``**kwargs`` on),
+    less ``policy`` and ``env``."""
+    names: list[str] = []
+    for klass in cls.__mro__:
+        if "__init__" in vars(klass) and issubclass(klass, BaseAlgorithm) and klass is not BaseAlgorithm:
+            params = inspect.signature(vars(klass)["__init__"]).parameters.values()
+            names += [p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD]
+    return [name for name in dict.fromkeys(names) if name not in ("self", "policy", "env")]
+
+
+def check_hyperparameter_names(name: str, hyperparams: Mapping[str, Any]) -> None:
+    """A ``ValueError`` naming the first of ``hyperparams`` that algorithm ``name`` does not take
+    (and the closest it does): a typo fails here, before any env or model is built."""
+    spec = get_algorithm(name)
+    known = [p for p in constructor_parameters(spec.cls) if p not in ("seed", "_init_setup_model")]
+    for key in hyperparams:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean {close[0]}?)" if close else f"; known: {', '.join(known)}"
+            raise ValueError(f"{name}: unknown hyper-parameter {key!r}{hint}")
+
+
 def hyperparameters(model: BaseAlgorithm) -> dict[str, Any]:
     """Every constructor argument of ``model``'s class chain that the model keeps as an attribute
     (what a result file must record to rerun the model)."""
-    skip = {"self", "policy", "env", "verbose", "device", "tensorboard_log", "_init_setup_model"}
-    names: list[str] = []
-    for cls in type(model).__mro__:
-        if "__init__" in vars(cls) and issubclass(cls, BaseAlgorithm) and cls is not BaseAlgorithm:
-            params = inspect.signature(vars(cls)["__init__"]).parameters.values()
-            names += [p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in skip]
-    values = {name: getattr(model, name) for name in dict.fromkeys(names) if hasattr(model, name)}
+    skip = {"verbose", "device", "tensorboard_log", "_init_setup_model"}
+    names = [name for name in constructor_parameters(type(model)) if name not in skip]
+    values = {name: getattr(model, name) for name in names if hasattr(model, name)}
     values["policy"] = type(model.policy).__name__
     return values
 
@@ -187,5 +236,5 @@ def load_model(path: str | Path, env: VecEnv | gym.Env | None = None) -> BaseAlg
         raise ValueError(f"{path}: not a readable SB3 model file ({error})") from error
     name = data.get("_algorithm")
     if not isinstance(name, str):
-        raise ValueError(f"{path}: not an sb3-ctd model (no _algorithm in its data)")
+        raise ValueError(f"{path}: a {_saved_algorithm(path)} model, not an sb3-ctd model")
     return algorithm_class(name).load(path, env=env, device="cpu")

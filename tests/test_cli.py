@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -68,7 +69,9 @@ def test_train_writes_every_file(trained: Path):
         "eval.csv",
         "tb",
         "state.json",
-    }  # the checkpoint is gone once the run is finished
+        "progress.log",
+        "checkpoint",
+    }  # the final checkpoint stays: a larger budget continues from it
     assert any(p.name.startswith("events.out.tfevents") for p in (trained / "tb").iterdir())
     config = json.loads((trained / "config.json").read_text())
     assert config["command"].startswith("sb3-ctd train iql --env SPBMaze-v0")
@@ -113,10 +116,14 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path: Path, monkeypa
         raise KeyboardInterrupt  # the process dies right after writing the checkpoint
 
     monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "_on_episodes", crash_after_first_checkpoint)
-    with pytest.raises(KeyboardInterrupt):
-        main(train_argv(out))
+    capsys.readouterr()
+    assert main(train_argv(out)) == 130
     checkpoint = json.loads((out / "checkpoint" / "state.json").read_text())
     assert checkpoint["episodes"] >= 8 and not (out / "model.zip").exists()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"checkpoint at {checkpoint['episodes']} episodes saved in {out / 'checkpoint'}" in err
+    assert err.rstrip().endswith(f"resume with: {shlex.join(['sb3-ctd', *train_argv(out)])}")
     monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "_on_episodes", save)
 
     capsys.readouterr()
@@ -130,7 +137,8 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path: Path, monkeypa
     assert episodes == sorted(set(episodes)) and episodes[0] == 6 and episodes[-1] >= 24
     steps = [int(r["time/total_timesteps"]) for r in rows(out / "progress.csv")]
     assert steps == sorted(steps) and steps[0] <= checkpoint["timesteps"]  # the first part's rows kept
-    assert not (out / "checkpoint").exists()
+    final_checkpoint = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert final_checkpoint["episodes"] == state["episodes"]  # what a larger budget continues from
 
 
 def test_a_timestep_budget(tmp_path: Path):
@@ -175,7 +183,7 @@ def test_evaluate_prints_json_and_a_table(trained: Path, capsys):
         ),
         (
             ["train", "iql", "--env", "SPBMaze-v0", "--hyperparams", "gama=0.9", "--seed", "0", "--out", "x"],
-            "bad hyper-parameters",
+            "iql: unknown hyper-parameter 'gama' (did you mean gamma?)",
         ),
         (
             ["train", "iql_ir", "--env", "SPBMaze-v0", "--env-kwargs", "use_intermediate_reward=false"]

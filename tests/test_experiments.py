@@ -5,10 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from sb3_ctd.cli import CLIError, main
+from sb3_ctd.cli import main
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import Maze
 from sb3_ctd.experiments.policy_at_booth import probe_sender_policy, shortest_path
+from sb3_ctd.training import SettingsError
 
 TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
 
@@ -119,7 +120,7 @@ def test_booths_runs_only_the_rewards_asked_for():
 
 
 def test_experiment_hyperparams_must_be_key_value_pairs():
-    with pytest.raises(CLIError, match="--hyperparams"):
+    with pytest.raises(SettingsError, match="--hyperparams"):
         _booths_args(["--hyperparams", "gradient_steps"])
 
 

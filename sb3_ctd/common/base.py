@@ -504,7 +504,14 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         save_to_pkl(path, self.replay_buffer, self.verbose)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        buffer = load_from_pkl(path, self.verbose)
+        """SB3's ``load_replay_buffer``; a file that is not a replay of this model (truncated,
+        corrupt, another kind of pickle) is a ``ValueError`` naming it."""
+        try:
+            buffer = load_from_pkl(path, self.verbose)
+        except OSError:
+            raise  # a missing or unreadable file names itself
+        except Exception as error:  # unpickling bytes that are no pickle fails in many ways
+            raise ValueError(f"{path}: not a readable replay buffer file ({error!r})") from error
         if not isinstance(buffer, EpisodeReplayBuffer) or buffer.fields != self.replay_buffer.fields:
             raise ValueError(f"{path}: not an episode replay of this model (fields differ)")
         self.replay_buffer = buffer
@@ -543,16 +550,25 @@ def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
 
 
 def _saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
-    """The algorithm class recorded in a model file (read before SB3 builds anything), or
-    ``"non-sb3-ctd"`` for a readable SB3 file without one; None when ``path`` is not a file path
-    or not a readable zip (SB3's own load then reports it)."""
+    """The algorithm class recorded in a model file (read before SB3 builds anything); for an SB3
+    file without one, the algorithm its policy's module names (``stable_baselines3.dqn.policies``:
+    ``DQN``), else ``"non-sb3-ctd"``; None when ``path`` is not a file path or not a readable zip
+    (SB3's own load then reports it)."""
     if not isinstance(path, str | pathlib.Path):
         return None
     try:
-        name = read_saved_data(path).get("_algorithm")
+        data = read_saved_data(path)
     except (OSError, zipfile.BadZipFile, KeyError, ValueError):
         return None
-    return name if isinstance(name, str) else "non-sb3-ctd"
+    name = data.get("_algorithm")
+    if isinstance(name, str):
+        return name
+    policy = data.get("policy_class")
+    parts = str(policy.get("__module__", "")).split(".") if isinstance(policy, dict) else []
+    # SB3 and sb3-contrib keep each algorithm's policies in <package>.<algorithm>.policies
+    if len(parts) == 3 and parts[2] == "policies" and parts[1] != "common":
+        return parts[1].upper()
+    return "non-sb3-ctd"
 
 
 def _check_positive(**values: int) -> None:

@@ -10,6 +10,7 @@ import csv
 import json
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +19,10 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
+from tqdm import tqdm
 
 from sb3_ctd.common.evaluation import evaluate, flatten_metrics
+from sb3_ctd.envs.core import ACTION_NAMES, N_ACTIONS
 
 
 class EpisodeCallback(BaseCallback):
@@ -63,9 +66,9 @@ class CTDEvalCallback(EpisodeCallback):
     """Evaluates the model every ``eval_freq`` finished training episodes with
     :func:`~sb3_ctd.common.evaluation.evaluate`.
 
-    Every metric goes to the SB3 logger under ``eval/`` (nested ones flattened:
-    ``eval/booth_visits/<name>``, ``eval/sender_policy_at_booth/<goal>/<action>``), and one row per
-    evaluation is appended to ``log_path`` (CSV): ``episodes``, ``timesteps``, ``wall_time_s``,
+    Every metric goes to the SB3 logger under short keys (:func:`logger_metrics`:
+    ``eval/visits/<booth>``, ``eval/booth_pi/<goal>/<action>``), and one row per evaluation is
+    appended to ``log_path`` (CSV): ``episodes``, ``timesteps``, ``wall_time_s``,
     ``train_return_mean`` (the running training return, over ``model.ep_info_buffer``) and the
     flattened metrics. The eval env is re-seeded with ``seed`` at every evaluation, so that
     successive evaluations compare the policy on the same goals.
@@ -96,9 +99,9 @@ class CTDEvalCallback(EpisodeCallback):
         metrics = evaluate(self.model, self.eval_env, self.n_eval_episodes, self.deterministic, self.seed)
         self.last_metrics = metrics
         flat = flatten_metrics(metrics)
-        for key, value in flat.items():
+        for key, value in logger_metrics(metrics).items():
             if value is not None:
-                self.logger.record(f"eval/{key}", value)
+                self.logger.record(key, value)
         self.logger.record("time/episodes", self.n_episodes, exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
@@ -119,6 +122,35 @@ class CTDEvalCallback(EpisodeCallback):
                 f"channel live {metrics['channel_live_fraction']:.2f}"
             )
         return True
+
+
+#: SB3's stdout logger cuts keys (less their ``tag/``, plus a 3-space indent) to this many
+#: characters and fails on two keys that become equal.
+LOGGER_KEY_LENGTH = 36
+_BOOTH_NAME_LENGTH = LOGGER_KEY_LENGTH - len("eval/visits/")
+
+
+def logger_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
+    """:func:`~sb3_ctd.common.evaluation.evaluate`'s metrics under logger keys that stay distinct
+    within :data:`LOGGER_KEY_LENGTH` characters: ``eval/booth_pi/down/hint_up`` for the sender's
+    probability of HINT-UP at the booth with goal down (its flat name,
+    ``sender_policy_at_booth/down/HINT-UP``, and HINT-DOWN's share their first 36 characters), and
+    ``eval/visits/<booth>`` (a name too long to fit keeps its start and its index)."""
+    out: dict[str, Any] = {}
+    for key, value in metrics.items():
+        if key == "sender_policy_at_booth":
+            for goal, probs in value.items():
+                for action, p in zip(ACTION_NAMES, probs or [None] * N_ACTIONS):
+                    out[f"eval/booth_pi/{goal}/{action.lower().replace('-', '_')}"] = p
+        elif key == "booth_visits":
+            for i, (name, visits) in enumerate(value.items()):
+                short = name if len(name) <= _BOOTH_NAME_LENGTH else f"{name[: _BOOTH_NAME_LENGTH - 4]}~{i}"
+                out[f"eval/visits/{short}"] = visits
+        elif isinstance(value, dict):
+            out.update({f"eval/{key}/{name}": v for name, v in value.items()})
+        else:
+            out[f"eval/{key}"] = value
+    return out
 
 
 def _append_csv_row(path: Path, row: dict[str, Any]) -> None:
@@ -145,6 +177,12 @@ class EpisodeCheckpointCallback(EpisodeCallback):
         self.save_path = Path(save_path)
 
     def _on_episodes(self) -> bool:
+        self.save()
+        return True
+
+    def save(self) -> None:
+        """Write the checkpoint of the model as it is now (also called on an interrupt or a crash,
+        and at the end of training, so that a larger budget continues from it)."""
         self.save_path.mkdir(parents=True, exist_ok=True)
         model_path, replay_path = self.save_path / "model.zip", self.save_path / "replay.pkl"
         tmp_model, tmp_replay = self.save_path / "tmp-model.zip", self.save_path / "tmp-replay.pkl"
@@ -160,7 +198,102 @@ class EpisodeCheckpointCallback(EpisodeCallback):
         write_json_atomic(self.save_path / "state.json", state)
         if self.verbose >= 1:
             print(f"Checkpoint at {self.n_episodes} episodes in {self.save_path}")
+
+
+class EpisodeProgressBarCallback(EpisodeCallback):
+    """A progress bar over the episode budget (SB3's ``ProgressBarCallback`` counts env steps,
+    whose total is only an upper bound when the budget is in episodes).
+
+    :param total: the budget in episodes, counted from 0 (``n_episodes`` of a resumed run is
+        already done).
+    """
+
+    def __init__(self, total: int):
+        super().__init__(freq=1)
+        self.total = total
+        self.bar: tqdm | None = None
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        self.bar = tqdm(total=self.total, initial=min(self.n_episodes, self.total), unit="episode")
+
+    def _on_episodes(self) -> bool:
+        assert self.bar is not None
+        self.bar.update(min(self.n_episodes, self.total) - self.bar.n)
         return True
+
+    def _on_training_end(self) -> None:
+        assert self.bar is not None
+        self.bar.refresh()
+        self.bar.close()
+
+
+class ProgressLogCallback(EpisodeCallback):
+    """One line every ``freq`` finished episodes and at the end of training: episodes (or steps)
+    done of the budget, the latest greedy evaluation of ``evaluator``, elapsed time and ETA.
+
+    A long run without a progress bar then still says where it is, in a log file too.
+
+    :param total: the budget: ``("episodes", n)`` or ``("timesteps", n)``.
+    :param write: where each line goes (e.g. a file and stdout).
+    :param evaluator: the evaluation callback whose ``last_metrics`` a line reports (place it
+        before this callback, so that a line at an evaluation reports it).
+    """
+
+    def __init__(
+        self,
+        freq: int,
+        total: tuple[str, int],
+        write: Callable[[str], None],
+        evaluator: CTDEvalCallback | None = None,
+    ):
+        super().__init__(freq)
+        self.total = total
+        self.write = write
+        self.evaluator = evaluator
+        self._done_at_start = 0
+
+    def _done(self) -> int:
+        return self.n_episodes if self.total[0] == "episodes" else self.num_timesteps
+
+    def _on_training_start(self) -> None:
+        super()._on_training_start()
+        self._done_at_start = self.n_episodes if self.total[0] == "episodes" else self.model.num_timesteps
+
+    def _on_episodes(self) -> bool:
+        self.write(self.line())
+        return True
+
+    def _on_training_end(self) -> None:
+        self.write(self.line())
+
+    def line(self) -> str:
+        unit, total = self.total
+        done = self._done()
+        parts = [f"{unit} {done}/{total} ({100 * min(done / total, 1):.0f}%)"]
+        if unit == "timesteps":
+            parts[0] += f", {self.n_episodes} episodes"
+        metrics = self.evaluator.last_metrics if self.evaluator is not None else None
+        if metrics is not None:
+            parts.append(
+                f"eval: return {metrics['mean_return']:.3f}, steps to booth {metrics['steps_to_booth']:.2f}, "
+                f"live {metrics['channel_live_fraction']:.2f}"
+            )
+        session = time.perf_counter() - self._start
+        rate = (done - self._done_at_start) / session if session > 0 else 0.0
+        eta = format_duration((total - done) / rate) if rate > 0 and done < total else "-"
+        parts.append(f"{format_duration(self.wall_time)} elapsed, ETA {eta}")
+        return " | ".join(parts)
+
+
+def format_duration(seconds: float) -> str:
+    """``3h05m``, ``4m10s``, ``12s``: durations of training read at a glance."""
+    seconds = max(0, round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    if hours:
+        return f"{hours}h{minutes:02d}m"
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
 
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:

@@ -38,6 +38,7 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    figure_title,
     job_hyperparams,
     run_jobs,
     write_results,
@@ -129,7 +130,9 @@ def plot_visit_curves(jobs: Sequence[TrainJob], args: argparse.Namespace, booths
             if row < len(booths) - 1:
                 ax.set_xlabel("")
     axes[0][0].legend(fontsize=8)
-    fig.suptitle("MPBMaze: steps per episode on each booth during training (greedy; mean and s.e.)")
+    fig.suptitle(
+        figure_title(args, "MPBMaze: steps per episode on each booth during training (greedy; mean and s.e.)")
+    )
     return plotting.save(fig, args.out / "booth_curves.png")
 
 
@@ -187,7 +190,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         ax.set_title(f"noisy booth: noise {noise}")
         ax.set_ylim(0, PBMazeConfig.mpbmaze().episode_limit)
     axes[0][0].legend(fontsize=8)
-    fig.suptitle("MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
+    fig.suptitle(
+        figure_title(args, "MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
+    )
     figure = plotting.save(fig, args.out / "booths.png")
     data = {"booths": booths, "summary": summary, "curves": str(plot_visit_curves(jobs, args, booths))}
     return write_results(args, argv, start, "booths", figure, data)

@@ -17,33 +17,29 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sb3_ctd import registry
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    figure_title,
     job_hyperparams,
     run_jobs,
     write_results,
 )
+from sb3_ctd.training import SettingsError
 
 ENV_ID = "sb3_ctd/SPBMaze-v0"
-#: label -> registry name. The paper's CTD figure; IQL+MI is the ablation that isolates OBL.
-ALGORITHMS = {
-    "CTDL": "ctdl",
-    "IQL": "iql",
-    "IQL+IR": "iql_ir",
-    "OBL": "obl",
-    "IQL+MI": "iql_mi",
-    "OBL+IR": "obl_ir",
-}
-DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL")
+#: The paper's CTD figure (registry names; the figure and the JSON show their labels).
+DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl")
 METRICS = {
     "steps_to_booth": "steps to the booth",
     "channel_live_fraction": "live-channel fraction",
     "hint_probability": "P(hint) on the live channel",
 }
+TITLE = "Cheap talk discovery on SPBMaze (greedy evaluation; mean and standard error over seeds)"
 #: Episode counts at which the summary reads each run (and its final evaluation).
 CHECKPOINTS = (200, 400, 1000)
 
@@ -62,25 +58,30 @@ def metric(row: dict[str, float], name: str) -> float:
     return hint_probability(row) if name == "hint_probability" else row.get(name, np.nan)
 
 
-def jobs_for(args: argparse.Namespace, labels: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
+def jobs_for(args: argparse.Namespace, algos: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
+    """The runs of ``algos`` (registry names or labels, any case) over ``--seeds``."""
     if args.quick:
         apply_quick(args, episodes=200)
         args.baseline_episodes = min(args.baseline_episodes or args.episodes, args.episodes)
     baseline_episodes = args.baseline_episodes or args.episodes
+    try:
+        names = list(dict.fromkeys(registry.canonical_name(algo) for algo in algos))
+    except ValueError as error:
+        raise SettingsError(f"--algos: {error}") from error
     return [
         TrainJob(
-            label=label,
-            algo=ALGORITHMS[label],
+            label=registry.label(name),
+            algo=name,
             env_id=env_id,
             seed=seed,
-            episodes=args.episodes if label == "CTDL" else baseline_episodes,
-            out=args.out / ALGORITHMS[label] / f"seed_{seed}",
+            episodes=args.episodes if name == "ctdl" else baseline_episodes,
+            out=args.out / name / f"seed_{seed}",
             hyperparams=job_hyperparams(args),
             n_envs=args.n_envs,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,
         )
-        for label in labels
+        for name in names
         for seed in range(args.seeds)
     ]
 
@@ -133,7 +134,13 @@ def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:
     return summary
 
 
-def plot(x: np.ndarray, data: dict[str, dict[str, np.ndarray]], optimal: int, path: Path) -> Path:
+def plot(
+    x: np.ndarray,
+    data: dict[str, dict[str, np.ndarray]],
+    optimal: int,
+    path: Path,
+    title: str = TITLE,
+) -> Path:
     fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.8))
     for ax, (name, ylabel) in zip(axes, METRICS.items()):
         hline = optimal if name == "steps_to_booth" else None
@@ -142,15 +149,20 @@ def plot(x: np.ndarray, data: dict[str, dict[str, np.ndarray]], optimal: int, pa
     axes[1].set_ylim(-0.02, 1.02)
     axes[2].set_ylim(-0.02, 1.02)
     axes[0].legend(fontsize=8)
-    fig.suptitle("Cheap talk discovery on SPBMaze (greedy evaluation; mean and standard error over seeds)")
+    fig.suptitle(title)
     return plotting.save(fig, path)
 
 
 def add_ctd_arguments(parser: argparse.ArgumentParser, algorithms: Sequence[str]) -> None:
     """The options of the experiments on the CTD runs (``ctd`` and ``policy-at-booth`` share them)."""
     add_common_arguments(parser, episodes=12_000, out="outputs/ctd")
+    names = ", ".join(f"{name} ({spec.label})" for name, spec in registry.ALGORITHMS.items())
     parser.add_argument(
-        "--algos", nargs="+", default=list(algorithms), choices=list(ALGORITHMS), help="algorithms"
+        "--algos",
+        nargs="+",
+        default=list(algorithms),
+        metavar="ALGO",
+        help=f"algorithms, by name or label in any case: {names} (default: {' '.join(algorithms)})",
     )
     parser.add_argument(
         "--baseline-episodes",
@@ -173,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     run_jobs(jobs, args.workers, args.ray)
     optimal = PBMazeConfig.spbmaze().optimal_steps_to_booth
     x, data = curves(jobs)
-    figure = plot(x, data, optimal, args.out / "ctd.png")
+    figure = plot(x, data, optimal, args.out / "ctd.png", figure_title(args, TITLE))
     data = {
         "baseline_episodes": args.baseline_episodes or args.episodes,
         "optimal_steps_to_booth": optimal,

@@ -23,13 +23,10 @@ from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, NOOP, Maze
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.experiments import ctd, plotting
+from sb3_ctd.experiments.runner import figure_title, run_jobs, write_results
 from sb3_ctd.registry import load_model
-from sb3_ctd.experiments.runner import (
-    run_jobs,
-    write_results,
-)
 
-DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL", "OBL+IR")
+DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "obl_ir")
 
 
 def shortest_path(next_table: np.ndarray, start: int, targets: set[int]) -> list[int]:
@@ -114,7 +111,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ax.axhline(1 / len(ACTION_NAMES), color="grey", ls=":", lw=1, label="uniform")
     ax.axhline(1 / 3, color="grey", ls="--", lw=1, label="1/3 (MI maximum)")
     ax.legend(fontsize=8, ncol=3)
-    ax.set_title("Sender's policy with both agents on the booths (SPBMaze; mean and s.e. over seeds)")
+    ax.set_title(
+        figure_title(
+            args, "Sender's policy with both agents on the booths (SPBMaze; mean and s.e. over seeds)"
+        )
+    )
     figure = plotting.save(fig, args.out / "policy_at_booth.png")
     summary = {
         label: {

@@ -1,8 +1,9 @@
 """Run training jobs over seeds: local processes by default, a Ray cluster when asked.
 
-Every job is one ``sb3-ctd train`` command line, so an experiment's runs are ordinary run
-directories (``model.zip``, ``eval.csv``, ``config.json``, checkpoints): an interrupted experiment
-resumes where each run stopped, and a finished run is never trained twice.
+Every job is one :func:`~sb3_ctd.training.train_run` (what ``sb3-ctd train`` does), so an
+experiment's runs are ordinary run directories (``model.zip``, ``eval.csv``, ``config.json``,
+checkpoints): an interrupted experiment resumes where each run stopped, and a finished run is
+never trained twice. Every job is checked before the first one starts.
 """
 
 from __future__ import annotations
@@ -13,41 +14,40 @@ import json
 import os
 import sys
 import time
-from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from collections.abc import Callable, Collection, Hashable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
+from concurrent.futures import wait as wait_futures
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
+
+from sb3_ctd.common.callbacks import format_duration
+from sb3_ctd.training import (
+    SettingsError,
+    TrainResult,
+    TrainSettings,
+    check_buildable,
+    parse_kwargs,
+    train_run,
+)
+
+#: Seconds between two status lines of a running experiment.
+STATUS_EVERY = 60.0
+QUICK_NOTE = "smoke run (--quick): not a result"
 
 
 @dataclass(frozen=True)
-class TrainJob:
-    """One training run of an experiment (one algorithm, one env setting, one seed)."""
+class TrainJob(TrainSettings):
+    """One training run of an experiment (one algorithm, one env setting, one seed).
 
-    label: str  # the curve or bar it belongs to
-    algo: str
-    env_id: str
-    seed: int
-    episodes: int
-    out: Path
-    env_kwargs: dict[str, Any] = field(default_factory=dict)
-    hyperparams: dict[str, Any] = field(default_factory=dict)
-    n_envs: int = 8
-    eval_freq: int = 20
-    eval_episodes: int = 20
+    :param label: the curve or bar it belongs to.
+    """
 
-    def argv(self) -> list[str]:
-        args = ["train", self.algo, "--env", self.env_id, "--episodes", str(self.episodes)]
-        args += ["--seed", str(self.seed), "--out", str(self.out), "--n-envs", str(self.n_envs)]
-        args += ["--eval-freq", str(self.eval_freq), "--eval-episodes", str(self.eval_episodes)]
-        if self.env_kwargs:
-            args += ["--env-kwargs", *(f"{k}={json.dumps(v)}" for k, v in self.env_kwargs.items())]
-        if self.hyperparams:
-            args += ["--hyperparams", *(f"{k}={json.dumps(v)}" for k, v in self.hyperparams.items())]
-        return args
+    label: str = ""
 
     def eval_rows(self) -> list[dict[str, float]]:
         """The run's evaluations (``eval.csv``), numbers parsed; empty cells are NaN."""
@@ -60,55 +60,117 @@ class TrainJob:
                 for row in csv.DictReader(file)
             ]
 
-
-def _run_job(argv: list[str]) -> str:
-    from sb3_ctd.cli import main  # imported in the worker: a spawned process starts clean
-
-    with open(Path(argv[argv.index("--out") + 1]) / "stdout.log", "a") as log:
-        stdout, sys.stdout = sys.stdout, log
-        try:
-            status = main(argv)
-        finally:
-            sys.stdout = stdout
-    if status != 0:
-        raise RuntimeError(f"sb3-ctd {' '.join(argv)} exited with {status}")
-    return " ".join(argv)
+    def episodes_done(self) -> int:
+        """Training episodes done at the run's last evaluation (0 before the first)."""
+        rows = self.eval_rows()
+        return int(rows[-1]["episodes"]) if rows else 0
 
 
-def run_jobs(jobs: Sequence[TrainJob], workers: int | None = None, ray_address: str | None = None) -> None:
-    """Run every job; ``workers`` processes at once (default: one per core), or on Ray.
-
-    :param ray_address: run on a Ray cluster (``"auto"`` for the local one, or ``ray://host:port``),
-        one CPU per job; needs the ``ray`` extra (``pip install sb3-ctd[ray]``).
-    """
+def check_jobs(jobs: Sequence[TrainJob], workers: int | None = None) -> None:
+    """A :class:`~sb3_ctd.training.SettingsError` for the first bad job, before any runs: every
+    job's settings, and one env and model per distinct (algorithm, env, hyper-parameters)."""
+    if not jobs:
+        raise SettingsError("no runs to train: --seeds must be >= 1")
+    if workers is not None and workers < 1:
+        raise SettingsError(f"--workers must be >= 1, got {workers}")
+    built: set[Hashable] = set()
     for job in jobs:
-        job.out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
-    argvs = [job.argv() for job in jobs]
+        job.check()
+        if not 1 <= job.eval_freq <= job.episodes:  # the figures are drawn from the evaluations
+            raise SettingsError(
+                f"--eval-freq must be in [1, {job.episodes}] (--episodes), got {job.eval_freq}"
+            )
+        key = (job.algo, job.env_id, json.dumps(job.env_kwargs, sort_keys=True), json.dumps(job.hyperparams))
+        if key not in built:
+            check_buildable(job)
+            built.add(key)
+
+
+def _run_job(job: TrainJob) -> TrainResult:
+    th.set_num_threads(1)  # one process per run on a small machine: threads only contend
+    return train_run(job, echo=False)  # the run's own progress.log has its lines
+
+
+def run_jobs(
+    jobs: Sequence[TrainJob], workers: int | None = None, ray_address: str | None = None
+) -> list[TrainResult]:
+    """Run every job (checked first, :func:`check_jobs`); ``workers`` processes at once (default:
+    one per core), or on Ray. Prints a line as each job finishes and a status line every
+    :data:`STATUS_EVERY` seconds.
+
+    :param ray_address: run on a Ray cluster, one CPU per job: ``"auto"`` (the cluster this
+        machine belongs to), ``ray://host:10001``, or ``"local"`` (a new one on this machine);
+        needs the ``ray`` extra (``pip install sb3-ctd[ray]``).
+    :return: the jobs' results, in the order of ``jobs``.
+    """
+    check_jobs(jobs, workers)
+    status = _Status(jobs)
     if ray_address is not None:
         try:
             import ray
         except ImportError as error:
-            raise RuntimeError("--ray needs Ray: pip install 'sb3-ctd[ray]'") from error
-        ray.init(address=ray_address, ignore_reinit_error=True)
+            raise SettingsError("--ray needs Ray: pip install 'sb3-ctd[ray]'") from error
+        ray.init(address=None if ray_address == "local" else ray_address, ignore_reinit_error=True)
         remote = ray.remote(num_cpus=1)(_run_job)
-        pending = {remote.remote(argv): job for argv, job in zip(argvs, jobs)}
-        for done, (ref, job) in enumerate(pending.items(), 1):
-            ray.get(ref)
-            _report(done, len(jobs), job, start)
-        return
+        refs = {remote.remote(job): i for i, job in enumerate(jobs)}
+        return status.collect(
+            refs, lambda pending: ray.wait(list(pending), num_returns=1, timeout=STATUS_EVERY)[0], ray.get
+        )
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_run_job, argv): job for argv, job in zip(argvs, jobs)}
-        for done, future in enumerate(as_completed(futures), 1):
-            future.result()
-            _report(done, len(jobs), futures[future], start)
+        futures = {pool.submit(_run_job, job): i for i, job in enumerate(jobs)}
+        return status.collect(
+            futures,
+            lambda pending: wait_futures(pending, timeout=STATUS_EVERY, return_when=FIRST_COMPLETED)[0],
+            lambda future: future.result(),
+        )
 
 
-def _report(done: int, total: int, job: TrainJob, start: float) -> None:
-    print(
-        f"[{done}/{total}] {job.label} seed {job.seed} done ({time.perf_counter() - start:.0f} s)", flush=True
-    )
+class _Status:
+    """The lines an experiment prints as its jobs run: one per finished job, and a status line
+    (jobs done, share of the episode budget done, ETA) whenever a wait times out."""
+
+    def __init__(self, jobs: Sequence[TrainJob]):
+        self.jobs = jobs
+        self.start = time.perf_counter()
+        self.at_start = self.fraction()  # resumed runs: what was done before this call
+
+    def fraction(self) -> float:
+        budget = sum(job.episodes for job in self.jobs)
+        return sum(min(job.episodes_done(), job.episodes) for job in self.jobs) / budget
+
+    def eta(self) -> str:
+        done, elapsed = self.fraction(), time.perf_counter() - self.start
+        if done >= 1:
+            return "0s"
+        return format_duration(elapsed * (1 - done) / (done - self.at_start)) if done > self.at_start else "-"
+
+    def collect(
+        self,
+        handles: dict[Any, int],
+        wait_any: Callable[[Collection[Any]], Collection[Any]],
+        result: Callable[[Any], TrainResult],
+    ) -> list[TrainResult]:
+        """Wait on ``handles`` (a job's future or Ray reference -> its index) until all are done."""
+        results: dict[int, TrainResult] = {}
+        pending = dict(handles)
+        while pending:
+            finished = wait_any(pending.keys())
+            for handle in finished:
+                index = pending.pop(handle)
+                results[index] = result(handle)
+                job, elapsed = self.jobs[index], format_duration(time.perf_counter() - self.start)
+                self.say(f"[{len(results)}/{len(self.jobs)}] {job.label} seed {job.seed} done ({elapsed})")
+            if not finished:
+                self.say(
+                    f"[{len(results)}/{len(self.jobs)} done] {100 * self.fraction():.0f}% of the episodes, "
+                    f"{format_duration(time.perf_counter() - self.start)} elapsed, ETA {self.eta()}"
+                )
+        return [results[i] for i in range(len(self.jobs))]
+
+    @staticmethod
+    def say(line: str) -> None:
+        print(line, file=sys.stdout, flush=True)
 
 
 def add_common_arguments(
@@ -147,8 +209,6 @@ def add_common_arguments(
 
 def job_hyperparams(args: argparse.Namespace) -> dict[str, Any]:
     """The hyper-parameters of every run: the experiment's defaults, then ``--hyperparams``."""
-    from sb3_ctd.cli import parse_kwargs  # the CLI imports the experiments: import it late
-
     return {**args.default_hyperparams, **parse_kwargs(args.hyperparams, "--hyperparams")}
 
 
@@ -161,6 +221,12 @@ def apply_quick(args: argparse.Namespace, episodes: int, seeds: int = 2) -> None
         args.seeds = min(args.seeds, seeds)
         args.eval_freq = max(1, min(args.eval_freq, args.episodes // 5))
         args.eval_episodes = min(args.eval_episodes, 10)
+
+
+def figure_title(args: argparse.Namespace, title: str) -> str:
+    """``title``, marked as a smoke run under ``--quick``: a few hundred episodes show none of the
+    paper's effects (CTDL has not discovered the booth yet), so the figure must not pass for one."""
+    return f"{title}\n{QUICK_NOTE}" if args.quick else title
 
 
 def _finite(value: Any) -> Any:
@@ -182,13 +248,14 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 def experiment_record(
     args: argparse.Namespace, argv: Sequence[str] | None, wall_time: float, name: str
 ) -> dict[str, Any]:
-    """What every result file records: the command (``name`` is the experiment's), the seeds, the
-    package version and the wall time."""
+    """What every result file records: the command (``name`` is the experiment's), whether it was
+    a ``--quick`` smoke run, the seeds, the package version and the wall time."""
     from sb3_ctd import __version__
 
     words = argv if argv is not None else sys.argv[1:]
     return {
         "command": " ".join(["sb3-ctd", "experiment", name.replace("_", "-"), *words]),
+        "quick": args.quick,
         "seeds": list(range(args.seeds)),
         "episodes": args.episodes,
         "version": __version__,
