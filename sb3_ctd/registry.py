@@ -177,7 +177,7 @@ def make_model(name: str, env: VecEnv | gym.Env, seed: int | None = None, **over
     ``iql_ir`` on a maze without the intermediate reward would silently be plain IQL.
     """
     name, spec = canonical_name(name), get_algorithm(name)
-    check_hyperparameter_names(name, overrides)
+    check_hyperparameters(name, overrides)
     vec_env = env if isinstance(env, VecEnv) else None
     config = maze_config(vec_env) if vec_env is not None else getattr(env.unwrapped, "config", None)
     for key, value in spec.env_overrides.items():
@@ -189,27 +189,36 @@ def make_model(name: str, env: VecEnv | gym.Env, seed: int | None = None, **over
         raise ValueError(f"{name}: bad hyper-parameters {overrides}: {error}") from error
 
 
-def constructor_parameters(cls: type[BaseAlgorithm]) -> list[str]:
-    """The keyword arguments ``cls`` takes, over its class chain (``IQL`` passes ``**kwargs`` on),
-    less ``policy`` and ``env``."""
-    names: list[str] = []
+def constructor_parameters(cls: type[BaseAlgorithm]) -> dict[str, Any]:
+    """The keyword arguments ``cls`` takes over its class chain (``IQL`` passes ``**kwargs`` on),
+    less ``policy`` and ``env``, with their defaults (the first class's; ``inspect.Parameter.empty``
+    for none)."""
+    params: dict[str, Any] = {}
     for klass in cls.__mro__:
         if "__init__" in vars(klass) and issubclass(klass, BaseAlgorithm) and klass is not BaseAlgorithm:
-            params = inspect.signature(vars(klass)["__init__"]).parameters.values()
-            names += [p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD]
-    return [name for name in dict.fromkeys(names) if name not in ("self", "policy", "env")]
+            for p in inspect.signature(vars(klass)["__init__"]).parameters.values():
+                if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in ("self", "policy", "env"):
+                    params.setdefault(p.name, p.default)
+    return params
 
 
-def check_hyperparameter_names(name: str, hyperparams: Mapping[str, Any]) -> None:
-    """A ``ValueError`` naming the first of ``hyperparams`` that algorithm ``name`` does not take
-    (and the closest it does): a typo fails here, before any env or model is built."""
-    spec = get_algorithm(name)
-    known = [p for p in constructor_parameters(spec.cls) if p not in ("seed", "_init_setup_model")]
-    for key in hyperparams:
+def check_hyperparameters(name: str, hyperparams: Mapping[str, Any]) -> None:
+    """A ``ValueError`` for the first of ``hyperparams`` that algorithm ``name`` does not take
+    (naming the closest it does) or that is text where the default is a number (what the command
+    line makes of ``batch_size=abc``): a typo fails here, before any env or model is built."""
+    known = {
+        key: default
+        for key, default in constructor_parameters(get_algorithm(name).cls).items()
+        if key not in ("seed", "_init_setup_model")
+    }
+    for key, value in hyperparams.items():
         if key not in known:
             close = difflib.get_close_matches(key, known, n=1)
             hint = f" (did you mean {close[0]}?)" if close else f"; known: {', '.join(known)}"
             raise ValueError(f"{name}: unknown hyper-parameter {key!r}{hint}")
+        default = known[key]
+        if isinstance(default, int | float) and not isinstance(default, bool) and isinstance(value, str):
+            raise ValueError(f"{name}: hyper-parameter {key} must be a number, got {value!r}")
 
 
 def hyperparameters(model: BaseAlgorithm) -> dict[str, Any]:

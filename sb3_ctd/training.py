@@ -158,7 +158,7 @@ class TrainSettings:
         try:
             registry.canonical_name(self.algo)
             registry.resolve_env_id(self.env_id)
-            registry.check_hyperparameter_names(self.algo, self.hyperparams)
+            registry.check_hyperparameters(self.algo, self.hyperparams)
         except ValueError as error:
             raise SettingsError(str(error)) from error
         minimums = {"n_envs": 1, "eval_episodes": 1, "eval_freq": 0, "checkpoint_freq": 0, "progress_freq": 0}
