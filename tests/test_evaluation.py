@@ -225,7 +225,7 @@ def test_eval_callback_logs_every_eval_freq_episodes(tmp_path):
     assert [float(r["wall_time_s"]) for r in rows] == sorted(float(r["wall_time_s"]) for r in rows)
     logged = [row for row in capture.rows if "eval/mean_return" in row]
     assert len(logged) == len(rows)
-    assert {"eval/booth_visits/booth", "eval/steps_to_booth", "eval/channel_live_fraction"} <= set(logged[0])
+    assert {"eval/visits/booth", "eval/steps_to_booth", "eval/channel_live_fraction"} <= set(logged[0])
     assert logged[0]["time/total_timesteps"] == int(rows[0]["timesteps"])
     assert callback.last_metrics is not None and callback.last_metrics["n_episodes"] == 3
 
