@@ -192,7 +192,10 @@ def add_common_arguments(
         "--workers", type=int, default=None, help="parallel processes (default: one per core)"
     )
     parser.add_argument(
-        "--ray", metavar="ADDRESS", default=None, help="run on a Ray cluster ('auto' or ray://...)"
+        "--ray",
+        metavar="ADDRESS",
+        default=None,
+        help="run on Ray: 'local' (start it here), 'auto' (this machine's cluster) or ray://HOST:10001",
     )
     parser.add_argument("--eval-freq", type=int, default=20, help="evaluate every E episodes (default 20)")
     parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation (default 20)")

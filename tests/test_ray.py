@@ -1,0 +1,40 @@
+"""The ``--ray`` backend on a local Ray instance: the same runs as the local processes, and a
+rerun that skips the finished ones."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from test_cli_ux import eval_numbers, tiny
+
+from sb3_ctd.experiments.runner import TrainJob, run_jobs
+
+ray = pytest.importorskip("ray", reason="the --ray backend needs Ray: pip install -e '.[ray]'")
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def jobs(root: Path, seeds=(0, 1)) -> list[TrainJob]:
+    return [TrainJob(**vars(tiny(root / f"seed_{seed}", seed=seed)), label="IQL") for seed in seeds]
+
+
+def test_ray_trains_what_the_local_backend_trains_and_skips_finished_runs(tmp_path: Path, local_ray, capsys):
+    local, remote = jobs(tmp_path / "local"), jobs(tmp_path / "ray")
+    run_jobs(local, workers=1)
+    results = run_jobs(remote, ray_address="local")
+    assert [r.trained for r in results] == [True, True] and [r.episodes for r in results] == [12, 12]
+    for here, there in zip(local, remote):
+        assert eval_numbers(here.out) == eval_numbers(there.out)  # same seed, same numbers
+    assert "[2/2] IQL seed" in capsys.readouterr().out
+
+    model = remote[0].out / "model.zip"
+    before = model.stat().st_mtime_ns
+    again = run_jobs(jobs(tmp_path / "ray", seeds=(0, 1, 2)), ray_address="local")
+    assert [r.trained for r in again] == [False, False, True]  # only the new seed trains
+    assert model.stat().st_mtime_ns == before
