@@ -188,8 +188,9 @@ def check_buildable(settings: TrainSettings) -> None:
     """A :class:`SettingsError` unless the settings' env and model can be made: one env and one
     model, no training, so that a bad env kwarg or hyper-parameter value fails before any run."""
     settings.check()
-    model = _new_model(settings, _make_env(settings, 1, settings.seed, settings.algo))
-    model.env.close()
+    env = _make_env(settings, 1, settings.seed, settings.algo)
+    _new_model(settings, env)
+    env.close()
 
 
 def train_run(
@@ -241,7 +242,7 @@ def train_run(
             settings.eval_freq,
             settings.eval_episodes,
             out / "eval.csv",
-            eval_seed,
+            seed=eval_seed,
             verbose=verbose,
         )
         return _learn(settings, model, evaluator, done, log, progress_bar, resumed)
@@ -264,7 +265,7 @@ def _resume_point(settings: TrainSettings, run: dict[str, Any]) -> dict[str, Any
         raise SettingsError(
             f"{out} holds a run with other settings ({', '.join(changed)}); use another --out"
         )
-    have = (checkpoint or final)[unit]
+    have = (checkpoint if checkpoint is not None else final or {})[unit]
     if final is not None and recorded["budget"][unit] <= asked <= have:
         return TrainResult(
             out,
@@ -333,16 +334,17 @@ def _learn(
         raise
     checkpointer.save()  # a larger budget continues from here
     model.save(out / "model.zip")
-    state = {
-        "episodes": checkpointer.n_episodes,
-        "timesteps": model.num_timesteps,
-        "wall_time_s": round(checkpointer.wall_time, 3),
-        "finished": True,
-    }
-    write_json_atomic(out / "state.json", state)
-    return TrainResult(
-        out, type(model).__name__, state["episodes"], state["timesteps"], state["wall_time_s"], True
+    result = TrainResult(
+        out,
+        type(model).__name__,
+        checkpointer.n_episodes,
+        model.num_timesteps,
+        round(checkpointer.wall_time, 3),
+        True,
     )
+    state = {"episodes": result.episodes, "timesteps": result.timesteps, "wall_time_s": result.wall_time_s}
+    write_json_atomic(out / "state.json", {**state, "finished": True})
+    return result
 
 
 def _save_after_failure(

@@ -21,7 +21,7 @@ from sb3_ctd.common.callbacks import LOGGER_KEY_LENGTH, logger_metrics
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.experiments import ctd, runner
 from sb3_ctd.experiments.runner import QUICK_NOTE, TrainJob, run_jobs
-from sb3_ctd.training import SettingsError, TrainSettings, train_run
+from sb3_ctd.training import SettingsError, TrainSettings, derive_seed, train_run
 
 HYPER = {"learning_starts": 40, "batch_size": 4}
 
@@ -108,6 +108,20 @@ def test_train_run_is_the_train_command_without_a_command_line(tmp_path: Path):
     assert config["run"]["hyperparams"] == HYPER
     again = train_run(tiny(tmp_path / "run"), echo=False)
     assert not again.trained and again.episodes == 12
+
+
+def test_the_evaluations_use_the_runs_own_eval_seed(tmp_path: Path, monkeypatch):
+    seeds: list[int | None] = []
+    init = callbacks.CTDEvalCallback.__init__
+
+    def remember_seed(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        seeds.append(self.seed)
+
+    monkeypatch.setattr(callbacks.CTDEvalCallback, "__init__", remember_seed)
+    for seed in (0, 1):
+        train_run(tiny(tmp_path / str(seed), seed=seed, episodes=2), echo=False)
+    assert seeds == [derive_seed(0, 1), derive_seed(1, 1)]  # not the goals of another seed's training
 
 
 # ---------------------------------------------------------------------------- crash safety
