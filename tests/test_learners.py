@@ -397,7 +397,7 @@ def test_loading_a_foreign_sb3_model_names_it(tmp_path: Path):
 
     path = tmp_path / "dqn.zip"
     DQN("MlpPolicy", "CartPole-v1", learning_starts=0).save(path)
-    with pytest.raises(ValueError, match="non-sb3-ctd model, not a IQL model"):
+    with pytest.raises(ValueError, match="a DQN model, not a IQL model"):
         IQL.load(path)
 
 
