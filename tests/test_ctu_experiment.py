@@ -43,7 +43,7 @@ def test_ctu_experiment(tmp_path, extra):
 
 def test_ctu_ablation_experiment(tmp_path):
     out = tmp_path / "abl"
-    args = ["experiment", "ctu-ablation", *TINY, "--algos", "OBL+DIAL", "IQL+MI+DIAL", "--out", str(out)]
+    args = ["experiment", "ctu-ablation", *TINY, "--algos", "obl_dial", "IQL+MI+DIAL", "--out", str(out)]
     assert main(args) == 0
     result = json.loads((out / "ctu_ablation.json").read_text())
     assert set(result["summary"]) == {"IQL+MI+DIAL", "OBL+DIAL"}

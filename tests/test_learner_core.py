@@ -12,7 +12,7 @@ from torch import nn
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL, MIRewardWrapper, evaluate
 from sb3_ctd.common.policies import AGENTS, MlpLstmPolicy
-from sb3_ctd.experiments.registry import make_env
+from sb3_ctd.registry import make_env
 
 
 def spbmaze() -> gym.Env:

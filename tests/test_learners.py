@@ -18,7 +18,7 @@ import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL
 from sb3_ctd.common.policies import AGENTS
 from sb3_ctd.common.targets import n_step_returns
-from sb3_ctd.experiments.registry import make_env, make_model
+from sb3_ctd.registry import make_env, make_model
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
 # make small LSTM updates 20x slower
@@ -397,7 +397,7 @@ def test_loading_a_foreign_sb3_model_names_it(tmp_path: Path):
 
     path = tmp_path / "dqn.zip"
     DQN("MlpPolicy", "CartPole-v1", learning_starts=0).save(path)
-    with pytest.raises(ValueError, match="non-sb3-ctd model, not a IQL model"):
+    with pytest.raises(ValueError, match="a DQN model, not a IQL model"):
         IQL.load(path)
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sb3_ctd import registry
 from sb3_ctd.common.base import read_saved_data
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.experiments import plotting
@@ -25,22 +26,21 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    figure_title,
     job_hyperparams,
     run_jobs,
     write_results,
 )
+from sb3_ctd.training import SettingsError
 
 ENV_ID = "sb3_ctd/SPBMaze-v0"
 GIVEN_ENV_ID = "sb3_ctd/PBMaze-v0"
-#: label -> registry name
-BASELINES = {"CTDUL": "ctdul", "IQL": "iql", "IQL+IR": "iql_ir", "OBL": "obl"}
-ABLATIONS = {
-    "CTDUL": "ctdul",
-    "IQL+MI+DIAL": "iql_mi_dial",
-    "OBL+DIAL": "obl_dial",
-    "OBL+MI, then IQL": "ctdl_iql",
-}
-GIVEN = {"IQL": "iql", "IQL+DIAL": "dial"}
+#: The curves of each figure (registry names; the figure and the JSON show their labels).
+BASELINES = ("ctdul", "iql", "iql_ir", "obl")
+ABLATIONS = ("ctdul", "iql_mi_dial", "obl_dial", "ctdl_iql")
+GIVEN = ("iql", "dial")
+#: These train for --episodes; the others (baselines) for --baseline-episodes.
+FULL_BUDGET = {"dial", *ABLATIONS}
 METRICS = {
     "mean_return": "greedy task return",
     "train_return_mean": "running training return",
@@ -57,7 +57,7 @@ def channel_given_config() -> PBMazeConfig:
     return dataclasses.replace(PBMazeConfig.spbmaze(), sender_start=(7, 1), receiver_start=(0, 1))
 
 
-def jobs_for(args: argparse.Namespace, algorithms: dict[str, str]) -> list[TrainJob]:
+def jobs_for(args: argparse.Namespace, names: Sequence[str]) -> list[TrainJob]:
     if args.quick:
         apply_quick(args, episodes=300)
     env_id, env_kwargs = ENV_ID, {}
@@ -66,21 +66,19 @@ def jobs_for(args: argparse.Namespace, algorithms: dict[str, str]) -> list[Train
     baseline_episodes = args.baseline_episodes or args.episodes
     return [
         TrainJob(
-            label=label,
-            algo=algo,
+            label=registry.label(name),
+            algo=name,
             env_id=env_id,
             seed=seed,
-            episodes=args.episodes
-            if algo in ("ctdul", "dial") or algorithms is ABLATIONS
-            else baseline_episodes,
-            out=args.out / algo / f"seed_{seed}",
+            episodes=args.episodes if name in FULL_BUDGET else baseline_episodes,
+            out=args.out / name / f"seed_{seed}",
             env_kwargs=env_kwargs,
             hyperparams=job_hyperparams(args),
             n_envs=args.n_envs,
             eval_freq=args.eval_freq,
             eval_episodes=args.eval_episodes,
         )
-        for label, algo in algorithms.items()
+        for name in names
         for seed in range(args.seeds)
     ]
 
@@ -168,15 +166,14 @@ def plot(
 
 
 def build_parser(
-    prog: str, episodes: int, out: str, baseline_episodes: int | None, algorithms: dict[str, str]
+    prog: str, episodes: int, out: str, baseline_episodes: int | None
 ) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     add_common_arguments(parser, episodes=episodes, out=out)
-    labels = [*algorithms, *(label for label in GIVEN if label not in algorithms)]
-    parser.add_argument(
-        "--algos", nargs="+", default=None, choices=labels, help="a subset of the curves (default: all)"
-    )
     parser.set_defaults(eval_freq=100)
+    parser.add_argument(
+        "--algos", nargs="+", default=None, help="a subset of the curves, by name or label (default: all)"
+    )
     parser.add_argument(
         "--baseline-episodes",
         type=int,
@@ -192,24 +189,34 @@ def build_parser(
     return parser
 
 
-def run(
-    argv: Sequence[str] | None, name: str, algorithms: dict[str, str], parser: argparse.ArgumentParser
-) -> dict:
-    args = parser.parse_args(argv)
+def chosen(args: argparse.Namespace, names: Sequence[str]) -> list[str]:
+    """The curves to run: ``names``, or the subset ``--algos`` asks for (names or labels)."""
     if args.channel_given:
-        algorithms = GIVEN
-    if args.algos:
-        algorithms = {label: algo for label, algo in algorithms.items() if label in args.algos}
-        if not algorithms:
-            parser.error(f"none of {args.algos} is a curve of this experiment")
+        names = GIVEN
+    if not args.algos:
+        return list(names)
+    try:
+        asked = {registry.canonical_name(algo) for algo in args.algos}
+    except ValueError as error:
+        raise SettingsError(f"--algos: {error}") from error
+    if not asked <= set(names):
+        known = ", ".join(f"{n} ({registry.label(n)})" for n in names)
+        raise SettingsError(
+            f"--algos: {', '.join(sorted(asked - set(names)))} is not in this figure: {known}"
+        )
+    return [n for n in names if n in asked]
+
+
+def run(argv: Sequence[str] | None, name: str, names: Sequence[str], parser: argparse.ArgumentParser) -> dict:
+    args = parser.parse_args(argv)
     start = time.perf_counter()
-    jobs = jobs_for(args, algorithms)
+    jobs = jobs_for(args, chosen(args, names))
     run_jobs(jobs, args.workers, args.ray)
     x, data = curves(jobs)
     switches = sorted(s for s in (switch_episode(j) for j in jobs) if s is not None)
     what = "channel given (both agents start on their booths)" if args.channel_given else "SPBMaze"
     title = f"Cheap talk utilization, {what}: mean and standard error over {args.seeds} seeds"
-    figure = plot(x, data, switches, title, args.out / f"{name}.png")
+    figure = plot(x, data, switches, figure_title(args, title), args.out / f"{name}.png")
     result = {
         "channel_given": args.channel_given,
         "baseline_episodes": args.baseline_episodes or args.episodes,
@@ -223,12 +230,12 @@ def run(
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu", 20_000, "outputs/ctu", 5_000, BASELINES)
+    parser = build_parser("sb3-ctd experiment ctu", 20_000, "outputs/ctu", 5_000)
     return run(argv, "ctu", BASELINES, parser)
 
 
 def main_ablation(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu-ablation", 20_000, "outputs/ctu_ablation", None, ABLATIONS)
+    parser = build_parser("sb3-ctd experiment ctu-ablation", 20_000, "outputs/ctu_ablation", None)
     return run(argv, "ctu_ablation", ABLATIONS, parser)
 
 
