@@ -7,6 +7,7 @@ import json
 import pytest
 
 from sb3_ctd.envs.config import Booth, PBMazeConfig
+from sb3_ctd.envs.core import Maze
 
 SPB = PBMazeConfig.spbmaze
 
@@ -19,7 +20,7 @@ def test_spbmaze_preset_matches_the_paper_table():
     assert [(b.position, b.cost, b.noise) for b in cfg.booths] == [((7, 1), 0.0, 0.0)]
     assert cfg.decoys == ((0, 0), (2, 2)) and not cfg.reinit_decoys
     assert cfg.receiver_booth == (0, 1)
-    assert cfg.optimal_steps_to_booth == 3
+    assert Maze.from_config(cfg).optimal_steps_to_booth == 3
     assert cfg.booth_names == ("booth",)
 
 
@@ -35,7 +36,7 @@ def test_mpbmaze_preset_matches_the_paper_table(noise):
         "noisy": ((3, 0), 0.0, noise),
     }
     assert cfg.decoys == ()
-    assert cfg.steps_to_booths() == {"perfect": 2, "costly": 1, "noisy": 1}
+    assert Maze.from_config(cfg).steps_to_booths() == {"perfect": 2, "costly": 1, "noisy": 1}
 
 
 def test_booth_names_fall_back_to_position_in_booths():

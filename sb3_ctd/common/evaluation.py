@@ -18,7 +18,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, N_ACTIONS
+from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, N_ACTIONS, Maze
 
 
 class RecurrentPredictor(Protocol):
@@ -161,7 +161,7 @@ def evaluate(
         "steps_to_booth": float(
             np.mean([limit if e.first_booth is None else e.first_booth for e in finished])
         ),
-        "optimal_steps_to_booth": config.optimal_steps_to_booth,
+        "optimal_steps_to_booth": Maze.from_config(config).optimal_steps_to_booth,
         "booth_visits": {
             name: float(np.mean([e.visits[name] for e in finished])) for name in config.booth_names
         },

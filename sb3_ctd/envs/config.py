@@ -222,21 +222,6 @@ class PBMazeConfig:
     def n_decoys(self) -> int:
         return self.decoys if isinstance(self.decoys, int) else len(self.decoys)
 
-    @property
-    def optimal_steps_to_booth(self) -> int:
-        """Fewest sender actions from the start to any functional booth (shortest path on the floor)."""
-        return min(self.steps_to_booths().values())
-
-    def steps_to_booths(self) -> dict[str, int]:
-        """Shortest sender path from the start to each functional booth, on the maze's own walls."""
-        from sb3_ctd.envs.core import Maze  # the dynamics are the one source of truth for paths
-
-        maze = Maze.from_config(self)
-        return {
-            name: maze.shortest_steps(maze.sender_start, [maze.sender_cell(*b.position)])
-            for name, b in zip(self.booth_names, self.booths)
-        }
-
     def replace(self, **changes: Any) -> PBMazeConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)

@@ -211,6 +211,19 @@ class Maze:
             reached = grown
         return -1
 
+    def steps_to_booths(self) -> dict[str, int]:
+        """Shortest sender path from the start to each functional booth, on this maze's walls."""
+        cfg = self.config
+        return {
+            name: self.shortest_steps(self.sender_start, [self.sender_cell(*b.position)])
+            for name, b in zip(cfg.booth_names, cfg.booths)
+        }
+
+    @property
+    def optimal_steps_to_booth(self) -> int:
+        """Fewest sender actions from the start to any functional booth."""
+        return min(self.steps_to_booths().values())
+
     # ------------------------------------------------------------------ dynamics
     def reset_state(self, goal: np.ndarray) -> MazeState:
         """Initial states (both agents on their starts, token 0, t 0) for the given goals."""

@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.core import Maze
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
@@ -171,7 +172,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     start = time.perf_counter()
     jobs = jobs_for(args, args.algos)
     run_jobs(jobs, args.workers, args.ray)
-    optimal = PBMazeConfig.spbmaze().optimal_steps_to_booth
+    optimal = Maze.from_config(PBMazeConfig.spbmaze()).optimal_steps_to_booth
     x, data = curves(jobs)
     figure = plot(x, data, optimal, args.out / "ctd.png")
     data = {
