@@ -1,6 +1,6 @@
 """Exact beliefs under pi_0 = uniform random play, for off-belief learning (OBL).
 
-OBL (Hu et al. 2021; DESIGN.md section 4) needs, for agent i's real transition at time t, a
+OBL (Hu et al. 2021) needs, for agent i's real transition at time t, a
 fictitious state s'_t drawn from ``P(s_t | tau^i_t, pi_0)``, where pi_0 plays each of the 7 actions
 with probability 1/7 for both agents. In PBMaze that belief is a small hidden Markov model over one
 room, filtered exactly here from the core's tables (``Maze.sender_next``, ``receiver_next``,
@@ -51,12 +51,12 @@ paper's Dec-POMDP), so hint costs and the intermediate reward are not evidence. 
 one decoy layout (decoys change the sender's walls): with ``reinit_decoys`` pass the episode's
 ``Maze``. Beliefs are needed for the non-terminal steps only; the filters are exact up to and
 including the final observation. Everything is numpy, batched over arbitrary leading dimensions
-(one Python loop over time for whole episodes), and tables are cached per ``Maze`` object.
+(one Python loop over time for whole episodes), and the kernels are kept in the maze's
+``tables`` (:class:`~sb3_ctd.envs.core.MazeTables`), one set per ``Maze`` object.
 """
 
 from __future__ import annotations
 
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -72,25 +72,21 @@ RngLike = np.random.Generator | np.ndarray
 # ---------------------------------------------------------------------------------------- tables
 @dataclass(frozen=True, eq=False)
 class BeliefTables:
-    """The pi_0 kernels of one maze (one decoy layout), built from the core's tables."""
+    """The pi_0 kernels of one maze (one decoy layout), built from the core's tables.
+
+    ``P(o_{k+1} | S_k, R_k, sender action)`` is not repeated here: it is the maze's
+    ``tables.token_probabilities``.
+    """
 
     sender_transition: np.ndarray  # float [nR, 3, nS, nS]: M[r, o][c, c'] (token columns (0, -1, +1))
-    sender_step_token: np.ndarray  # float [nS, nR, 7, 3]: P(o_{k+1} | S_k, R_k, sender action)
     receiver_kernel: np.ndarray  # float [nR, nR]: K_r
     survival: np.ndarray  # float [limit + 1, nR]: beta_t, the sender's belief
     receiver_pairs: np.ndarray  # float [limit + 1, nR, nR]: p(R_{t-1}, R_t | alive at t); row 0 unused
 
 
-_CACHE: weakref.WeakKeyDictionary[Maze, BeliefTables] = weakref.WeakKeyDictionary()
-
-
 def belief_tables(maze: Maze) -> BeliefTables:
-    """Compile (once per ``Maze`` object, cached weakly) the kernels the filters use."""
-    tables = _CACHE.get(maze)
-    if tables is None:
-        tables = _compile(maze)
-        _CACHE[maze] = tables
-    return tables
+    """The kernels the filters use: the maze's cached ``tables.belief`` (compiled on first use)."""
+    return maze.tables.belief
 
 
 def _one_hot_next(next_table: np.ndarray) -> np.ndarray:
@@ -99,10 +95,10 @@ def _one_hot_next(next_table: np.ndarray) -> np.ndarray:
     return next_table[:, :, None] == np.arange(n)[None, None, :]
 
 
-def _compile(maze: Maze) -> BeliefTables:
-    n_s, n_r = maze.n_sender_cells, maze.n_receiver_cells
-    cells_s, cells_r = np.broadcast_arrays(np.arange(n_s)[:, None], np.arange(n_r)[None, :])
-    step_token = maze.token_probabilities(cells_s, cells_r)  # [nS, nR, 7, 3]
+def compile_belief_tables(maze: Maze) -> BeliefTables:
+    """Build the pi_0 kernels of ``maze`` (use :func:`belief_tables`, which keeps them per maze)."""
+    n_r = maze.n_receiver_cells
+    step_token = maze.tables.token_probabilities  # [nS, nR, 7, 3]
     moves = _one_hot_next(maze.sender_next).astype(float)  # [nS, 7, nS]
     transition = np.einsum("crao,cad->rocd", step_token, moves) / N_ACTIONS
 
@@ -118,7 +114,6 @@ def _compile(maze: Maze) -> BeliefTables:
         survival[t] = pairs[t].sum(axis=0)
     arrays = dict(
         sender_transition=transition,
-        sender_step_token=step_token,
         receiver_kernel=kernel,
         survival=survival,
         receiver_pairs=pairs,
@@ -239,10 +234,9 @@ def sender_action_posterior(
     maze: Maze, prev: np.ndarray, cell: np.ndarray, receiver_prev: np.ndarray, token: np.ndarray
 ) -> np.ndarray:
     """``p(a_{t-1} | S_{t-1}, S_t, R_{t-1}, o_t) [..., 7]``: the sender's last action under pi_0."""
-    tables = belief_tables(maze)
     prev, cell, receiver_prev = np.asarray(prev), np.asarray(cell), np.asarray(receiver_prev)
     column = _token_column(token)[..., None]
-    p_token = tables.sender_step_token[
+    p_token = maze.tables.token_probabilities[
         prev[..., None], receiver_prev[..., None], np.arange(N_ACTIONS), column
     ]
     moves = maze.sender_next[prev] == cell[..., None]

@@ -51,7 +51,10 @@ def state_mi(maze: Maze, sender: np.ndarray, receiver: np.ndarray) -> np.ndarray
 
 
 def mi_reward_table(maze: Maze) -> np.ndarray:
-    """MI reward of every state, shape ``(n_sender_cells, n_receiver_cells)``."""
+    """MI reward of every state, shape ``(n_sender_cells, n_receiver_cells)``.
+
+    Computes afresh; readers of a maze use its cached copy, ``maze.tables.mi_reward``.
+    """
     s = np.arange(maze.n_sender_cells)[:, None]
     r = np.arange(maze.n_receiver_cells)[None, :]
     return state_mi(maze, *np.broadcast_arrays(s, r))
@@ -61,5 +64,5 @@ def mi_heatmap(config: PBMazeConfig) -> np.ndarray:
     """The paper's heat map: for each sender cell ``[y, x]``, the largest MI reward over the
     receiver's cells; NaN on the sender's walls."""
     maze = Maze.from_config(config)
-    best = mi_reward_table(maze).max(axis=1).reshape(maze.sender_floor.shape)
+    best = maze.tables.mi_reward.max(axis=1).reshape(maze.sender_floor.shape)
     return np.where(maze.sender_floor, best, np.nan)

@@ -9,6 +9,7 @@ then sums of trajectory weights grouped by an agent's action-observation history
 from __future__ import annotations
 
 import gc
+import weakref
 
 import numpy as np
 import pytest
@@ -325,10 +326,11 @@ def test_decoy_layouts_and_cache():
     assert bl.receiver_belief(maze=a, receiver_cells=cells, tokens=tokens)[0, 1, a.sender_cell(4, 0)] > 0
     assert bl.receiver_belief(maze=b, receiver_cells=cells, tokens=tokens)[0, 1, b.sender_cell(4, 0)] == 0
     assert bl.belief_tables(a) is bl.belief_tables(a) and bl.belief_tables(a) is not bl.belief_tables(b)
-    n_cached = len(bl._CACHE)
+    assert bl.belief_tables(a) is a.tables.belief  # kept on the maze itself
+    gone = weakref.ref(a)
     del a, b
     gc.collect()
-    assert len(bl._CACHE) <= n_cached - 2  # the cache does not keep per-episode layouts alive
+    assert gone() is None  # the cache does not keep per-episode layouts alive
 
 
 def test_sender_belief_survival():

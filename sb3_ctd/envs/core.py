@@ -13,11 +13,15 @@ Cells are indexed row-major in each room: ``sender cell = y * sender_length + x`
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from functools import cached_property
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from sb3_ctd.envs.config import CORRIDOR, ROWS, Cell, PBMazeConfig
+
+if TYPE_CHECKING:
+    from sb3_ctd.belief import BeliefTables
 
 ACTION_NAMES = ("LEFT", "RIGHT", "UP", "DOWN", "NO-OP", "HINT-UP", "HINT-DOWN")
 LEFT, RIGHT, UP, DOWN, NOOP, HINT_UP, HINT_DOWN = range(7)
@@ -78,9 +82,56 @@ def _mask(length: int, cells: list[Cell] | tuple[Cell, ...]) -> np.ndarray:
     return mask
 
 
+class MazeTables:
+    """The tables derived from one :class:`Maze`, each computed on first use and then kept.
+
+    The env, the learners and the belief all need the same facts about a maze (the MI reward of
+    every state, ``p(token | sender action)`` of every state, the pi_0 belief kernels). Reading
+    them here, from ``maze.tables``, computes each once per maze and keeps every consumer on the
+    same numbers; the cache lives and dies with its maze, so a redrawn decoy layout never reads
+    another layout's tables. The pure functions of :mod:`sb3_ctd.mi` and :mod:`sb3_ctd.belief`
+    do the computing. All arrays are read-only.
+    """
+
+    def __init__(self, maze: Maze) -> None:
+        self._maze = maze
+
+    @cached_property
+    def token_probabilities(self) -> np.ndarray:
+        """``p(token | sender action)`` of every state, ``[nS, nR, 7, 3]`` (``Maze.token_probabilities``)."""
+        maze = self._maze
+        cells = np.broadcast_arrays(
+            np.arange(maze.n_sender_cells)[:, None], np.arange(maze.n_receiver_cells)[None, :]
+        )
+        return _read_only(maze.token_probabilities(*cells))
+
+    @cached_property
+    def mi_reward(self) -> np.ndarray:
+        """The MI reward (bits, uniform p(a)) of every state, ``[nS, nR]`` (``mi.mi_reward_table``)."""
+        from sb3_ctd.mi import mi_reward_table  # mi.py imports this module
+
+        return _read_only(mi_reward_table(self._maze))
+
+    @cached_property
+    def belief(self) -> BeliefTables:
+        """The pi_0 belief kernels (:func:`sb3_ctd.belief.compile_belief_tables`)."""
+        from sb3_ctd.belief import compile_belief_tables  # belief.py imports this module
+
+        return compile_belief_tables(self._maze)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
 @dataclass(frozen=True, eq=False)
 class Maze:
-    """Compiled tables of one PBMaze layout (one decoy layout; see :meth:`with_decoys`)."""
+    """Compiled tables of one PBMaze layout (one decoy layout; see :meth:`with_decoys`).
+
+    The tables below are built eagerly (the dynamics need them all); the derived ones (MI, token
+    probabilities, belief kernels) are built on demand in :attr:`tables`.
+    """
 
     config: PBMazeConfig
     decoys: tuple[Cell, ...]
@@ -156,6 +207,11 @@ class Maze:
         for a in arrays.values():
             a.setflags(write=False)
         return cls(config=config, decoys=tuple(decoys), **arrays)
+
+    @cached_property
+    def tables(self) -> MazeTables:
+        """This maze's derived tables, computed once each on first use (see :class:`MazeTables`)."""
+        return MazeTables(self)
 
     def with_decoys(self, decoys: tuple[Cell, ...]) -> Maze:
         """The same maze with decoys on other cells (they change the sender's walls and booth channel)."""

@@ -1,7 +1,8 @@
 """PBMazeEnv: the phone-booth maze as one centrally controlled Gymnasium environment.
 
-The env steps the compiled tables of :class:`~sb3_ctd.envs.core.Maze` with Python scalars (a few
-microseconds a step); the tables are the same ones the batched core, the MI and the belief use.
+The env steps the compiled tables of :class:`~sb3_ctd.envs.core.Maze` with Python scalars (numpy
+indexing costs more than the step itself); the tables are the same ones the batched core, the MI
+and the belief use, and a test checks the scalar step against ``Maze.step`` on every state.
 """
 
 from __future__ import annotations
@@ -13,8 +14,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import GOAL_NAMES, N_ACTIONS, Maze, MazeState
-from sb3_ctd.mi import mi_reward_table
+from sb3_ctd.envs.core import ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze, MazeState
 
 
 class PBMazeEnv(gym.Env):
@@ -22,9 +22,12 @@ class PBMazeEnv(gym.Env):
 
     Observations are ``Dict(sender=Box, receiver=Box)`` (flat float32 vectors, see
     :meth:`Maze.sender_observation`), actions ``MultiDiscrete([7, 7])`` ordered
-    ``(sender, receiver)``; the reward is the shared team reward. ``info`` carries the keys of
-    DESIGN.md: ``sender_pos``, ``receiver_pos``, ``goal``, ``channel_live``, ``booth`` (after the
-    step) and, on ``step``, ``mi``, ``mi_table``, ``message_delivered`` (of the state acted in).
+    ``(sender, receiver)``; the reward is the shared team reward. ``info`` carries
+    ``sender_pos``, ``receiver_pos`` (``(x, y)`` tuples), ``goal`` (``"up"``/``"down"``),
+    ``channel_live``, ``booth`` (the functional booth under the sender, or None) of the state after
+    the step, and, on ``step``, of the state acted in: ``mi`` (its MI reward in bits),
+    ``mi_table`` (its ``p(token | sender action)``, shape ``(7, 3)``, tokens ``TOKEN_VALUES``) and
+    ``message_delivered``.
 
     :param config: the maze; SPBMaze when None.
     :param render_mode: ``"ansi"`` (text grid) or ``"rgb_array"`` (an image).
@@ -67,13 +70,11 @@ class PBMazeEnv(gym.Env):
         self._exit_reward = maze.exit_reward.tolist()
         self._is_exit = maze.is_exit.tolist()
         self._live = maze.live.tolist()
+        self._action_token = ACTION_TOKEN.tolist()
         self._sender_obs = maze.sender_observation(np.arange(n_s)[:, None], np.arange(2)[None, :])
         self._receiver_obs = maze.receiver_observation(np.arange(n_r)[:, None], np.array([-1, 0, 1])[None, :])
-        self._mi = mi_reward_table(maze).tolist()
-        tables = maze.token_probabilities(
-            *np.broadcast_arrays(np.arange(n_s)[:, None], np.arange(n_r)[None, :])
-        )
-        tables.setflags(write=False)
+        self._mi = maze.tables.mi_reward.tolist()
+        tables = maze.tables.token_probabilities  # read-only: each step hands out a copy
         self._mi_table = [[tables[s, r] for r in range(n_r)] for s in range(n_s)]
         self._sender_xy = [maze.sender_xy(c) for c in range(n_s)]
         self._receiver_xy = [maze.receiver_xy(c) for c in range(n_r)]
@@ -97,8 +98,9 @@ class PBMazeEnv(gym.Env):
         a_s, a_r = self._check_action(action)
         s, r, goal = self._s, self._r, self._goal
         p = self._p_deliver[s][r][a_s]
+        # the core's rule (delivered when a uniform is below p), drawing only when it can matter
         delivered = p > 0.0 and (p >= 1.0 or self.np_random.random() < p)
-        self._token = (-1 if a_s == 5 else 1) if delivered else 0
+        self._token = self._action_token[a_s] if delivered else 0
         self._s = self._sender_next[s][a_s]
         self._r = next_r = self._receiver_next[r][a_r]
         self._t += 1
@@ -166,6 +168,26 @@ class PBMazeEnv(gym.Env):
             np.asarray(self._token, np.int8),
             np.asarray(self._t),
         )
+
+    @maze_state.setter
+    def maze_state(self, state: MazeState) -> None:
+        """Put the episode in ``state`` (scalars or 0-d arrays): to probe a policy from a chosen state.
+
+        The state must be one an episode can be in before its end: both agents on their floors, the
+        receiver not on an exit, ``goal`` in {0, 1}, ``token`` in {-1, 0, 1}, ``0 <= t < limit``.
+        """
+        maze = self.maze
+        s, r, goal, token, t = (int(v) for v in state)
+        if not (0 <= s < maze.n_sender_cells and maze.sender_floor.flat[s]):
+            raise ValueError(f"maze_state: sender cell {s} is not on the sender's floor")
+        if not (0 <= r < maze.n_receiver_cells and maze.receiver_floor.flat[r]) or maze.is_exit[r]:
+            raise ValueError(f"maze_state: receiver cell {r} is not on the receiver's floor (exits excluded)")
+        if goal not in (0, 1) or token not in (-1, 0, 1):
+            raise ValueError(f"maze_state: goal must be 0 or 1 and token -1, 0 or 1, got {goal} and {token}")
+        if not 0 <= t < self.config.episode_limit:
+            raise ValueError(f"maze_state: t must be in [0, {self.config.episode_limit}), got {t}")
+        self._s, self._r, self._goal, self._token, self._t = s, r, goal, token, t
+        self._done = False
 
     def state(self) -> np.ndarray:
         """Global state vector for centralised learners (QMIX, MAA2C), see :meth:`Maze.global_state`."""

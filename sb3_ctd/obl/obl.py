@@ -18,7 +18,6 @@ from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.policies import AGENTS
 from sb3_ctd.envs.core import Maze, MazeState
-from sb3_ctd.mi import mi_reward_table
 
 
 class OBL(RecurrentMultiAgentAlgorithm):
@@ -58,11 +57,10 @@ class OBL(RecurrentMultiAgentAlgorithm):
 
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._mi_tables: dict[int, np.ndarray] = {}
         self._belief: dict[str, np.ndarray] | None = None
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_mi_tables", "_belief"]
+        return [*super()._excluded_save_params(), "_belief"]
 
     def _extra_fields(self) -> dict[str, FieldSpec]:
         fields = super()._extra_fields()
@@ -151,7 +149,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
             q, _ = self._agent_step(j, obs, state)
             drawn = self._sample(q)
             actions[j][j], actions[1 - j][j] = drawn[:n], drawn[n:]
-        mi = self._mi_table(maze)
+        mi = maze.tables.mi_reward
         extras: dict[str, np.ndarray] = {}
         for k, learner in enumerate(AGENTS):
             second = maze.step(first[k].state, *actions[k], self._rng.random(n))
@@ -180,14 +178,6 @@ class OBL(RecurrentMultiAgentAlgorithm):
     def _sample(self, q_values: th.Tensor) -> np.ndarray:
         """One pi_1 action per row: Boltzmann over Q at the policy's temperature."""
         return sample_categorical(self.policy.probabilities(q_values).cpu().numpy(), self._rng)
-
-    def _mi_table(self, maze: Maze) -> np.ndarray:
-        key = id(maze)
-        if key not in self._mi_tables:
-            if len(self._mi_tables) > 64:  # redrawn decoy layouts: keep the cache small
-                self._mi_tables.clear()
-            self._mi_tables[key] = mi_reward_table(maze)
-        return self._mi_tables[key]
 
     # ------------------------------------------------------------------ training: fictitious targets
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
