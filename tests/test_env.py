@@ -318,6 +318,16 @@ BAD_ACTIONS = {
     "None": None,
     "None in a pair": (None, 1),
     "bool array": np.array([True, False]),
+    "bool in a pair": (True, 0),
+    "numpy bool in a pair": (np.True_, 0),
+    "float in a pair": (1.5, 0),
+    "nan in a pair": (0, float("nan")),
+    "array in a pair": (np.array([1]), 2),
+    "list in a pair": ([1], 2),
+    "three in a tuple": (1, 2, 3),
+    "object array": np.array([1, 2], dtype=object),
+    "dict": {0: 1, 1: 2},
+    "range": range(2),
 }
 
 
@@ -327,10 +337,12 @@ def test_bad_actions_raise_value_error(action):
     env.reset(seed=0)
     with pytest.raises(ValueError, match="action"):
         env.step(action)
+    assert env.maze_state.t == 0  # a rejected step does not advance the episode
 
 
 @pytest.mark.parametrize(
-    "action", [np.array([1, 2]), [1, 2], (np.int64(1), np.int32(2)), np.array([1.0, 2.0])]
+    "action",
+    [np.array([1, 2]), [1, 2], (np.int64(1), np.int32(2)), np.array([1.0, 2.0]), (1.0, np.float32(2))],
 )
 def test_good_action_forms(action):
     env = PBMazeEnv()

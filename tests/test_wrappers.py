@@ -189,7 +189,7 @@ def test_action_wrappers_need_the_central_env(wrapper):
         wrapper(JointActionWrapper(spbmaze()), *args)
 
 
-@pytest.mark.parametrize("action", [7, -1, 1.5, "LEFT", np.array([1, 2])])
+@pytest.mark.parametrize("action", [7, -1, 1.5, True, np.True_, "LEFT", None, np.array([1, 2])])
 def test_single_agent_view_rejects_bad_actions(action):
     view = SingleAgentView(spbmaze(), "receiver")
     view.reset(seed=0)
@@ -224,9 +224,19 @@ def test_joint_action_wrapper_checkers_and_bad_actions():
     check_wrapped(JointActionWrapper(spbmaze()))
     env = JointActionWrapper(spbmaze())
     env.reset(seed=0)
-    for action in (49, -1, 2.5, np.array([1, 2])):
+    for action in (49, -1, 2.5, True, np.False_, "7", np.array([1, 2])):
         with pytest.raises(ValueError, match="action"):
             env.step(action)
+
+
+@pytest.mark.parametrize(
+    "action", [(True, 0), (0, np.True_), (1.5, 0), (1, 2, 3), [1], 3, np.array([[1, 2]]), {0: 1, 1: 2}]
+)
+def test_mi_reward_wrapper_rejects_bad_actions(action):
+    env = MIRewardWrapper(spbmaze())
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        env.step(action)
 
 
 # ---------------------------------------------------------------------- MIRewardWrapper

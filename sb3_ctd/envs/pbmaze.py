@@ -13,6 +13,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_ctd.envs.actions import as_joint_action
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze, MazeState
 
@@ -95,7 +96,7 @@ class PBMazeEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("the episode is over: call reset() before step()")
-        a_s, a_r = self._check_action(action)
+        a_s, a_r = as_joint_action(action)
         s, r, goal = self._s, self._r, self._goal
         p = self._p_deliver[s][r][a_s]
         # the core's rule (delivered when a uniform is below p), drawing only when it can matter
@@ -113,33 +114,6 @@ class PBMazeEnv(gym.Env):
         info["mi_table"] = self._mi_table[s][r].copy()
         info["message_delivered"] = delivered
         return self._obs(), reward, terminated, truncated, info
-
-    def _check_action(self, action) -> tuple[int, int]:
-        if isinstance(action, np.ndarray):
-            if action.shape != (2,) or action.dtype.kind not in "iuf":
-                raise ValueError(
-                    f"action must have shape (2,) (sender, receiver), got {action.shape} {action.dtype}"
-                )
-            action = action.tolist()
-        try:
-            a_s, a_r = action
-        except (TypeError, ValueError):
-            raise ValueError(
-                f"action must be a pair (sender, receiver) of ints in [0, 7), got {action!r}"
-            ) from None
-        if a_s.__class__ is not int or a_r.__class__ is not int:
-            try:
-                ok = int(a_s) == a_s and int(a_r) == a_r
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                raise ValueError(
-                    f"action must be a pair (sender, receiver) of ints in [0, 7), got {action!r}"
-                )
-            a_s, a_r = int(a_s), int(a_r)
-        if not (0 <= a_s < N_ACTIONS and 0 <= a_r < N_ACTIONS):
-            raise ValueError(f"action {action!r} is outside MultiDiscrete([7, 7])")
-        return a_s, a_r
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {

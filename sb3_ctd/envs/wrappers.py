@@ -4,8 +4,8 @@
 - :class:`JointActionWrapper`: ``MultiDiscrete([7, 7])`` as ``Discrete(49)`` for DQN;
 - :class:`MIRewardWrapper`: the paper's MI reward ``beta * I(A^1; O^2)`` added to the team reward.
 
-They read only the observation, the reward and the ``info`` keys of DESIGN.md, so they stack in
-any order that keeps ``info`` flowing (e.g. ``MIRewardWrapper(JointActionWrapper(env))``).
+They read only the observation, the reward and the env's ``info`` keys, so they stack in any
+order that keeps ``info`` flowing (e.g. ``MIRewardWrapper(JointActionWrapper(env))``).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_ctd.envs.actions import as_action
 from sb3_ctd.envs.core import N_ACTIONS
 
 AGENTS = ("sender", "receiver")
@@ -35,29 +36,6 @@ class SupportsPredict(Protocol):
 
 #: A partner policy: ``obs -> action`` or a model with SB3's ``predict(obs, deterministic=...)``.
 Partner = Callable[[np.ndarray], Any] | SupportsPredict
-
-
-def as_action(value: Any, n: int, name: str = "action") -> int:
-    """``value`` as an int in ``[0, n)``, else a ValueError naming ``name``.
-
-    Accepts Python and numpy integers, integral floats and integer arrays of shape ``()`` or
-    ``(1,)`` (what ``space.sample()`` and SB3's ``predict`` return); rejects bools and strings so
-    that a mistaken action fails loudly instead of being cast.
-    """
-    if value.__class__ is not int:  # fast path for the common case
-        array = np.asarray(value)
-        if array.shape not in ((), (1,)) or array.dtype.kind not in "iuf":
-            raise ValueError(
-                f"{name} must be one int in [0, {n}), got {value!r} "
-                f"(shape {array.shape}, dtype {array.dtype})"
-            )
-        item = array.item() if array.shape == () else array[0].item()
-        if item % 1 != 0:  # also catches nan and inf
-            raise ValueError(f"{name} must be an int in [0, {n}), got {value!r}")
-        value = int(item)
-    if not 0 <= value < n:
-        raise ValueError(f"{name} must be in [0, {n}), got {value}")
-    return value
 
 
 def _check_central(env: gym.Env, wrapper: str) -> None:
