@@ -3,9 +3,10 @@
     python benchmarks/env_throughput.py [--repeats 3] [--steps 100000]
 
 Random actions are drawn before the clock starts; the Gymnasium loops reset on episode ends (as a
-learner's rollout does). Each figure is the best of ``--repeats`` runs. Targets (DESIGN.md section
-2): central env >= 1.5x CartPole-v1, MI wrapper >= 0.8x the plain env, batched core >= 20 M
-state-steps/s at batch 4096.
+learner's rollout does). Each figure is the best of ``--repeats`` runs. The ``DummyVecEnv`` rows
+step 8 envs built by SB3's ``make_vec_env`` (env-steps/s), as SB3's learners do; most of their
+cost is SB3's deep copy of every step's ``info``. Targets: central env >= 1.5x CartPole-v1, MI
+wrapper >= 0.8x the plain env, batched core >= 20 M state-steps/s at batch 4096.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd.envs import Maze, MIRewardWrapper, PBMazeConfig, PBMazeParallelEnv
@@ -55,6 +57,19 @@ def parallel_loop(env: PBMazeParallelEnv, actions: np.ndarray) -> Callable[[], i
             if not env.agents:
                 env.reset()
         return len(joint)
+
+    return run
+
+
+def vec_loop(env_id: str, actions: np.ndarray) -> Callable[[], int]:
+    """``actions`` ``(steps, n_envs, ...)`` through ``make_vec_env(env_id, n_envs)`` (it resets itself)."""
+    venv = make_vec_env(env_id, n_envs=actions.shape[1], seed=0)
+    venv.reset()
+
+    def run() -> int:
+        for action in actions:
+            venv.step(action)
+        return actions.shape[0] * actions.shape[1]
 
     return run
 
@@ -98,6 +113,12 @@ def main(argv: list[str] | None = None) -> None:
         ),
         "PBMazeParallelEnv (PettingZoo)": best_rate(
             parallel_loop(PBMazeParallelEnv(), np.array(pbmaze_actions)), args.repeats
+        ),
+        "SPBMaze-v0, DummyVecEnv x8 (env-steps/s)": best_rate(
+            vec_loop("sb3_ctd/SPBMaze-v0", rng.integers(7, size=(n // 8, 8, 2))), args.repeats
+        ),
+        "CartPole-v1, DummyVecEnv x8 (env-steps/s)": best_rate(
+            vec_loop("CartPole-v1", rng.integers(2, size=(n // 8, 8))), args.repeats
         ),
     }
     for batch in (1, 64, 4096):

@@ -7,7 +7,8 @@ and the belief use, and a test checks the scalar step against ``Maze.step`` on e
 
 from __future__ import annotations
 
-from typing import Any
+import copy
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -16,6 +17,38 @@ from gymnasium import spaces
 from sb3_ctd.envs.actions import as_joint_action
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.envs.core import ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze, MazeState
+
+
+class Position(NamedTuple):
+    """An ``(x, y)`` cell as ``info`` reports it: a tuple that is its own deep copy (it is immutable)."""
+
+    x: int
+    y: int
+
+    def __deepcopy__(self, memo: dict) -> Position:
+        return self
+
+
+#: Value types a deep copy of :class:`StepInfo` may share: they cannot change.
+_IMMUTABLE = frozenset({str, int, float, bool, type(None), Position})
+
+
+class StepInfo(dict):
+    """The ``info`` dict of :class:`PBMazeEnv`: a plain dict whose deep copy is quick.
+
+    SB3's ``DummyVecEnv`` deep-copies every step's infos, and ``copy.deepcopy``'s generic walk
+    over each key and value is slow next to the PBMaze step itself. This deep copy shares the
+    immutable values (str, int, float, bool, None, positions) and deep-copies the rest
+    (``mi_table`` and whatever wrappers add, such as a terminal observation), so the copy is as
+    independent of the original as ``copy.deepcopy`` makes it.
+    """
+
+    def __deepcopy__(self, memo: dict) -> StepInfo:
+        out = StepInfo()
+        memo[id(self)] = out
+        for key, value in self.items():
+            out[key] = value if value.__class__ in _IMMUTABLE else copy.deepcopy(value, memo)
+        return out
 
 
 class PBMazeEnv(gym.Env):
@@ -28,7 +61,7 @@ class PBMazeEnv(gym.Env):
     ``channel_live``, ``booth`` (the functional booth under the sender, or None) of the state after
     the step, and, on ``step``, of the state acted in: ``mi`` (its MI reward in bits),
     ``mi_table`` (its ``p(token | sender action)``, shape ``(7, 3)``, tokens ``TOKEN_VALUES``) and
-    ``message_delivered``.
+    ``message_delivered``. ``info`` is a :class:`StepInfo`, a dict that deep-copies quickly.
 
     :param config: the maze; SPBMaze when None.
     :param render_mode: ``"ansi"`` (text grid) or ``"rgb_array"`` (an image).
@@ -77,8 +110,8 @@ class PBMazeEnv(gym.Env):
         self._mi = maze.tables.mi_reward.tolist()
         tables = maze.tables.token_probabilities  # read-only: each step hands out a copy
         self._mi_table = [[tables[s, r] for r in range(n_r)] for s in range(n_s)]
-        self._sender_xy = [maze.sender_xy(c) for c in range(n_s)]
-        self._receiver_xy = [maze.receiver_xy(c) for c in range(n_r)]
+        self._sender_xy = [Position(*maze.sender_xy(c)) for c in range(n_s)]
+        self._receiver_xy = [Position(*maze.receiver_xy(c)) for c in range(n_r)]
         names = self.config.booth_names
         self._booth_name = [names[b] if b >= 0 else None for b in maze.booth_id.tolist()]
 
@@ -121,15 +154,15 @@ class PBMazeEnv(gym.Env):
             "receiver": self._receiver_obs[self._r, self._token + 1].copy(),
         }
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self) -> StepInfo:
         s, r = self._s, self._r
-        return {
-            "sender_pos": self._sender_xy[s],
-            "receiver_pos": self._receiver_xy[r],
-            "goal": GOAL_NAMES[self._goal],
-            "channel_live": self._live[s][r],
-            "booth": self._booth_name[s],
-        }
+        return StepInfo(
+            sender_pos=self._sender_xy[s],
+            receiver_pos=self._receiver_xy[r],
+            goal=GOAL_NAMES[self._goal],
+            channel_live=self._live[s][r],
+            booth=self._booth_name[s],
+        )
 
     # ------------------------------------------------------------------ state access
     @property
