@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from collections.abc import Sequence
 
 import gymnasium as gym
@@ -15,7 +16,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import sb3_ctd
-from sb3_ctd import IQL, CTDEvalCallback, PBMazeConfig, PBMazeEnv, evaluate
+from sb3_ctd import IQL, CTDEvalCallback, MIRewardWrapper, PBMazeConfig, PBMazeEnv, evaluate
 from sb3_ctd.envs.core import ACTION_NAMES, DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
@@ -25,6 +26,7 @@ th.set_num_threads(1)
 KEYS = {
     "mean_return",
     "std_return",
+    "mean_shaped_return",
     "mean_length",
     "steps_to_booth",
     "optimal_steps_to_booth",
@@ -71,6 +73,11 @@ class ScriptedWithPolicy(Scripted):
         return probs, t + 1
 
 
+#: I(A; O) in bits on a noiseless live channel under uniform p(a): the entropy of the token,
+#: H(5/7, 1/7, 1/7) (five actions send nothing, each hint its own token).
+MI_NOISELESS = -5 / 7 * math.log2(5 / 7) - 2 / 7 * math.log2(1 / 7)
+
+
 def spbmaze(**overrides) -> gym.Env:
     return gym.make("sb3_ctd/SPBMaze-v0", **overrides)
 
@@ -86,6 +93,27 @@ def test_sender_walking_to_the_booth_in_three_steps():
     assert result["mean_return"] == result["std_return"] == 0.0  # truncated, no reward
     assert result["mean_length"] == 20 and result["n_episodes"] == 6
     assert result["delivery_fraction"] == 0.0
+
+
+def test_an_mi_shaped_env_reports_the_task_return_and_the_shaped_one_apart():
+    # both agents on their booths from post-step 3, then NO-OP to the limit: no task reward, while
+    # the MI reward pays beta * I in each of the 17 live states acted in (t = 3..19)
+    policy = Scripted([RIGHT, RIGHT, RIGHT, NOOP], [LEFT, LEFT, NOOP])
+    result = evaluate(policy, MIRewardWrapper(spbmaze(), beta=2.0), n_eval_episodes=3)
+    assert result["mean_return"] == result["std_return"] == 0.0
+    assert result["mean_shaped_return"] == pytest.approx(17 * 2.0 * MI_NOISELESS)
+    plain = evaluate(policy, spbmaze(), n_eval_episodes=3)
+    assert plain["mean_shaped_return"] == plain["mean_return"] == 0.0
+    # an exit's reward is task reward: on a VecEnv, the receiver hears nothing, leaves its booth
+    # after one live state (t = 3) and exits UP at step 8 (+1 or -0.5 by goal)
+    exits = Scripted([RIGHT, RIGHT, RIGHT, NOOP], [LEFT, LEFT, NOOP, RIGHT, RIGHT, RIGHT, RIGHT, UP])
+    shaped = evaluate(exits, DummyVecEnv([lambda: MIRewardWrapper(spbmaze())] * 2), 8, seed=5)
+    assert (
+        shaped["mean_length"] == 8
+        and shaped["mean_return"] in (1.0, -0.5)
+        or (-0.5 < shaped["mean_return"] < 1.0)
+    )
+    assert shaped["mean_shaped_return"] - shaped["mean_return"] == pytest.approx(2.0 * MI_NOISELESS)
 
 
 def test_live_channel_fraction_and_deliveries_by_hand():

@@ -45,7 +45,8 @@ class _Episode:
 
     first_booth: int | None  # actions before the sender first stood on a functional booth
     length: int = 0
-    ret: float = 0.0
+    ret: float = 0.0  # the task return
+    shaped_ret: float = 0.0  # the return the env paid (the task return unless a wrapper shapes it)
     live: int = 0
     delivered: bool = False
     visits: Counter = field(default_factory=Counter)
@@ -56,7 +57,8 @@ class _Episode:
 
     def observe(self, reward: float, info: dict[str, Any]) -> None:
         self.length += 1
-        self.ret += reward
+        self.ret += info.get("task_reward", reward)
+        self.shaped_ret += reward
         if info["booth"] is not None:
             self.visits[info["booth"]] += 1
             if self.first_booth is None:
@@ -92,13 +94,17 @@ def evaluate(
     :param deterministic: greedy actions (the paper's evaluation) or sampled ones.
     :param seed: the env is seeded with it first (None: continue its generators), so that every
         evaluation of a run sees the same goals.
-    :return: ``mean_return``, ``std_return``, ``mean_length``, ``steps_to_booth`` (actions before the
-        sender first stands on a functional booth, 0 if it starts on one, the episode limit if it
-        never does), ``optimal_steps_to_booth``, ``booth_visits`` (booth name -> post-step states
-        per episode with the sender on it), ``channel_live_fraction`` (per episode, of post-step
-        states), ``sender_policy_at_booth`` (goal -> the sender's 7 action probabilities averaged
-        over the states acted in with the channel live, None for a goal never live; without
-        ``action_probabilities`` the frequencies of the actions it took there),
+    :return: ``mean_return`` and ``std_return`` of the task return (under
+        :class:`~sb3_ctd.envs.wrappers.MIRewardWrapper`, or any wrapper that keeps the unshaped
+        reward in ``info["task_reward"]``, the sum of those), ``mean_shaped_return`` (the rewards
+        the env paid, shaping included; the task return when nothing shapes it), ``mean_length``,
+        ``steps_to_booth`` (actions before the sender first stands on a functional booth, 0 if it
+        starts on one, the episode limit if it never does), ``optimal_steps_to_booth``,
+        ``booth_visits`` (booth name -> post-step states per episode with the sender on it),
+        ``channel_live_fraction`` (per episode, of post-step states), ``sender_policy_at_booth``
+        (goal -> the sender's 7 action probabilities averaged over the states acted in with the
+        channel live, None for a goal never live; without ``action_probabilities`` the
+        frequencies of the actions it took there),
         ``delivery_fraction`` (episodes with a delivered message) and ``n_episodes``.
     """
     if n_eval_episodes < 1:
@@ -157,6 +163,7 @@ def evaluate(
     return {
         "mean_return": float(returns.mean()),
         "std_return": float(returns.std()),
+        "mean_shaped_return": float(np.mean([e.shaped_ret for e in finished])),
         "mean_length": float(np.mean([e.length for e in finished])),
         "steps_to_booth": float(
             np.mean([limit if e.first_booth is None else e.first_booth for e in finished])
