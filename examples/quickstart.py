@@ -15,15 +15,18 @@ import gymnasium as gym
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.envs.core import ACTION_NAMES
-from sb3_ctd.envs.render import render_rgb_array
+from sb3_ctd.envs.core import ACTION_NAMES, Maze
+from sb3_ctd.envs.render import legend_entries, render_rgb_array
 from sb3_ctd.experiments import heatmap
 
 
-def play_random_episode(seed: int) -> tuple[list[np.ndarray], list[str]]:
-    """Random joint actions until the episode ends; prints each state, returns frames and captions."""
+def play_random_episode(seed: int) -> tuple[list[np.ndarray], list[str], Maze]:
+    """Random joint actions until the episode ends; prints each state, returns frames, captions
+    and the maze played (for the legend)."""
     env = gym.make("sb3_ctd/SPBMaze-v0", render_mode="ansi")
     env.action_space.seed(seed)
     _, info = env.reset(seed=seed)
@@ -47,23 +50,52 @@ def play_random_episode(seed: int) -> tuple[list[np.ndarray], list[str]]:
     ending = "terminated at an exit" if terminated else "truncated at the episode limit"
     print(f"episode {ending} after {len(frames) - 1} steps, return {total:+.2f}")
     env.close()
-    return frames, captions
+    return frames, captions, maze.maze
 
 
-def save_frames(frames: list[np.ndarray], captions: list[str], path: Path, columns: int = 4) -> None:
-    """All frames of the episode in one PNG, in reading order, each with its step's caption."""
+def legend_handles(maze: Maze) -> list:
+    """Matplotlib handles for what the colours of the frames mean (:func:`legend_entries`)."""
+    handles = []
+    for label, kind, rgb in legend_entries(maze):
+        colour = np.array(rgb) / 255
+        if kind == "disc":
+            handles.append(Line2D([], [], ls="", marker="o", ms=9, color=colour, label=label))
+        elif kind == "outline":
+            handles.append(Patch(fill=False, ec=colour, lw=2.5, label=label))
+        else:
+            handles.append(Patch(fc=colour, ec="grey", label=label))
+    return handles
+
+
+def save_frames(
+    frames: list[np.ndarray],
+    captions: list[str],
+    maze: Maze,
+    path: Path,
+    columns: int = 4,
+    title: str | None = None,
+) -> Figure:
+    """All frames of the episode in one PNG, in reading order, each with its step's caption, and
+    a legend of the colours under them.
+
+    :param title: the figure's title (default: what it shows).
+    """
     rows = -(-len(frames) // columns)
     height, width = frames[0].shape[:2]
     scale = 3.2 / width
-    fig = Figure(figsize=(columns * width * scale, rows * (height * scale + 0.35)), layout="constrained")
+    size = (columns * width * scale, rows * (height * scale + 0.35) + 1.2)
+    fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     for i, ax in enumerate(fig.subplots(rows, columns, squeeze=False).ravel()):
         ax.set_axis_off()
         if i < len(frames):
             ax.imshow(frames[i], interpolation="nearest")
             ax.set_title(captions[i], fontsize=8)
+    fig.suptitle(title or "A random SPBMaze episode: sender's room (left) and receiver's room (right)")
+    fig.legend(handles=legend_handles(maze), loc="outside lower center", ncols=4, fontsize=8, frameon=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
+    return fig
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -73,8 +105,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs"), help="output directory")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    frames, captions = play_random_episode(args.seed)
-    save_frames(frames, captions, args.out / "episode.png")
+    frames, captions, maze = play_random_episode(args.seed)
+    save_frames(frames, captions, maze, args.out / "episode.png")
     print(f"wrote {args.out / 'episode.png'}")
     heatmap.main(["--out", str(args.out / "heatmap")])
 

@@ -1,7 +1,9 @@
 """Pictures of a PBMaze state: a text grid (``ansi``) and an image (``rgb_array``).
 
 Both rooms are drawn side by side, the sender's on the left, separated by the wall between them
-(the sender's right end and the receiver's left end face it), as in the paper's figure.
+(the sender's right end and the receiver's left end face it), as in the paper's figure. The image
+colours the goal's exit green and the other exit pink; :func:`legend_entries` says what every
+colour means, for a legend next to the images.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from sb3_ctd.envs.config import ROWS
-from sb3_ctd.envs.core import GOAL_NAMES, Maze, MazeState
+from sb3_ctd.envs.core import GOAL_NAMES, GOAL_UP, Maze, MazeState
 
 # cell kinds
 _WALL, _FLOOR, _BOOTH, _DECOY, _RBOOTH, _EXIT_UP, _EXIT_DOWN = range(7)
@@ -20,12 +22,14 @@ _COLOURS = {
     _BOOTH: (240, 150, 40),
     _DECOY: (160, 160, 200),
     _RBOOTH: (240, 150, 40),
-    _EXIT_UP: (90, 190, 90),
-    _EXIT_DOWN: (90, 190, 90),
 }
+_CORRECT_EXIT_COLOUR = (90, 190, 90)
+_WRONG_EXIT_COLOUR = (235, 160, 175)
 _SENDER_COLOUR = (40, 80, 220)
 _RECEIVER_COLOUR = (220, 40, 40)
 _COSTLY_COLOUR = (155, 48, 208)  # purple, as the paper marks costly booths
+
+RGB = tuple[int, int, int]
 
 
 def _kinds(maze: Maze) -> np.ndarray:
@@ -62,12 +66,34 @@ def render_ansi(maze: Maze, state: MazeState) -> str:
     return "\n".join(lines) + "\n"
 
 
+def legend_entries(maze: Maze) -> list[tuple[str, str, RGB]]:
+    """What the colours of :func:`render_rgb_array` mean: ``(label, kind, rgb)`` with ``kind``
+    ``"disc"`` (an agent), ``"cell"`` (a filled cell) or ``"outline"``; only what the maze has."""
+    cfg = maze.config
+    entries = [
+        ("sender", "disc", _SENDER_COLOUR),
+        ("receiver", "disc", _RECEIVER_COLOUR),
+        ("phone booth (sender's / receiver's)", "cell", _COLOURS[_BOOTH]),
+    ]
+    if any(b.cost > 0 for b in cfg.booths):
+        entries.append(("costly booth", "outline", _COSTLY_COLOUR))
+    if cfg.n_decoys:
+        entries.append(("decoy booth (does nothing)", "cell", _COLOURS[_DECOY]))
+    return entries + [
+        ("exit of the goal (correct)", "cell", _CORRECT_EXIT_COLOUR),
+        ("other exit (wrong)", "cell", _WRONG_EXIT_COLOUR),
+        ("wall", "cell", _COLOURS[_WALL]),
+    ]
+
+
 def render_rgb_array(maze: Maze, state: MazeState, cell_px: int = 24) -> np.ndarray:
     """An ``(H, W, 3)`` uint8 image; costly booths are outlined in purple, the agents are discs
-    (sender blue, receiver red; booths orange so that an agent on a booth stays visible)."""
+    (sender blue, receiver red; booths orange so that an agent on a booth stays visible), the
+    goal's exit is green and the other one pink (see :func:`legend_entries`)."""
     kinds = _kinds(maze)
-    rows, cols = kinds.shape
-    palette = np.array([_COLOURS[k] for k in range(len(_COLOURS))], dtype=np.uint8)
+    correct, wrong = (_EXIT_UP, _EXIT_DOWN) if int(state.goal) == GOAL_UP else (_EXIT_DOWN, _EXIT_UP)
+    colours = {**_COLOURS, correct: _CORRECT_EXIT_COLOUR, wrong: _WRONG_EXIT_COLOUR}
+    palette = np.array([colours[k] for k in range(len(colours))], dtype=np.uint8)
     img = np.repeat(np.repeat(palette[kinds], cell_px, axis=0), cell_px, axis=1)
     img[::cell_px, :] = 120  # grid lines
     img[:, ::cell_px] = 120

@@ -26,10 +26,9 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from sb3_ctd.envs.config import BOOTH_COST_PER, PBMazeConfig
@@ -110,27 +109,62 @@ def settled_from(job: TrainJob, booths: Sequence[str]) -> float | None:
     return rows[changed[-1] + 1 if changed.size else 0]["episodes"]
 
 
-def plot_visit_curves(jobs: Sequence[TrainJob], args: argparse.Namespace, booths: Sequence[str]) -> Path:
-    """Steps per episode on each booth (rows) against training episodes, per noise (columns)."""
-    fig, axes = plt.subplots(
-        len(booths), len(args.noises), figsize=(4.2 * len(args.noises), 2.6 * len(booths)), squeeze=False
-    )
-    for column, noise in enumerate(args.noises):
-        curves = {
-            r: visit_curves([j for j in jobs if j.label == f"{r}@{noise}"], booths) for r in args.rewards
-        }
+def plot_visit_curves(
+    curves: Mapping[float, Mapping[str, tuple[np.ndarray, np.ndarray]]],
+    booths: Sequence[str],
+    path: Path,
+    title: str | None = None,
+) -> Path:
+    """Steps per episode on each booth (rows) against training episodes, per noise (columns).
+
+    :param curves: noise -> reward -> ``(evaluation episodes, visits (runs, evaluations, booths))``,
+        as :func:`visit_curves` returns for that reward's runs.
+    :param title: the figure's title (default: what it shows).
+    """
+    noises = list(curves)
+    fig, axes = plotting.figure(len(booths), len(noises), (4.2, 2.4), sharex="col", sharey=True)
+    limit = PBMazeConfig.mpbmaze().episode_limit
+    for column, noise in enumerate(noises):
         for row, booth in enumerate(booths):
             ax = axes[row][column]
-            x = next(iter(curves.values()))[0]
-            plotting.plot_curves(ax, x, {r: c[1][:, :, row] for r, c in curves.items()}, f"steps on {booth}")
-            ax.set_ylim(-0.5, PBMazeConfig.mpbmaze().episode_limit + 0.5)
+            runs = curves[noise]
+            x = next(iter(runs.values()))[0]
+            plotting.plot_curves(ax, x, {r: c[1][:, :, row] for r, c in runs.items()}, f"steps on {booth}")
+            ax.set_ylim(-0.5, limit + 0.5)
             if row == 0:
                 ax.set_title(f"noisy booth: noise {noise}")
             if row < len(booths) - 1:
                 ax.set_xlabel("")
-    axes[0][0].legend(fontsize=8)
-    fig.suptitle("MPBMaze: steps per episode on each booth during training (greedy; mean and s.e.)")
-    return plotting.save(fig, args.out / "booth_curves.png")
+            if column > 0:
+                ax.set_ylabel("")
+    plotting.legend_below(fig, axes.ravel())
+    fig.suptitle(title or "MPBMaze: steps per episode on each booth during training (greedy; mean and s.e.)")
+    return plotting.save(fig, path)
+
+
+def plot_booth_bars(
+    series: Mapping[float, Mapping[str, np.ndarray]],
+    booths: Sequence[str],
+    path: Path,
+    title: str | None = None,
+) -> Path:
+    """The paper's bar plots: per noise (panels), the sender's steps per episode on each booth.
+
+    :param series: noise -> reward -> final visits ``(seeds, booths)``; bars are the mean over
+        seeds, error bars the standard error (the y axis reaches the highest of them).
+    :param title: the figure's title (default: what it shows).
+    """
+    fig, axes = plotting.figure(1, len(series), (4.2, 3.4), sharey=True)
+    top = float(PBMazeConfig.mpbmaze().episode_limit)
+    for ax, (noise, by_reward) in zip(axes[0], series.items()):
+        top = max(top, plotting.plot_bars(ax, booths, by_reward, "steps per episode on the booth"))
+        ax.set_title(f"noisy booth: noise {noise}")
+    for ax in axes[0][1:]:
+        ax.set_ylabel("")
+    axes[0][0].set_ylim(0, top * 1.05)
+    plotting.legend_below(fig, axes[0])
+    fig.suptitle(title or "MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
+    return plotting.save(fig, path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -168,14 +202,16 @@ def main(argv: Sequence[str] | None = None) -> dict:
     jobs = jobs_for(args)
     run_jobs(jobs, args.workers, args.ray)
     booths = list(PBMazeConfig.mpbmaze().booth_names)
-    fig, axes = plt.subplots(1, len(args.noises), figsize=(4.2 * len(args.noises), 3.6), squeeze=False)
+    series: dict[float, dict[str, np.ndarray]] = {}
+    curves: dict[float, dict[str, tuple[np.ndarray, np.ndarray]]] = {}
     summary: dict[str, dict] = {}
-    for ax, noise in zip(axes[0], args.noises):
-        series = {}
+    for noise in args.noises:
+        series[noise], curves[noise] = {}, {}
         for reward in args.rewards:
             runs = [j for j in jobs if j.label == f"{reward}@{noise}"]
             visits = np.array([final_visits(j, booths) for j in runs])
-            series[reward] = visits
+            series[noise][reward] = visits
+            curves[noise][reward] = visit_curves(runs, booths)
             favourite = [booths[int(np.argmax(v))] if v.max() > 0 else None for v in visits]
             summary[f"{reward}@{noise}"] = {
                 "mean_visits": dict(zip(booths, visits.mean(axis=0).tolist())),
@@ -183,13 +219,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                 "most_visited_per_seed": favourite,
                 "most_visited_since_per_seed": {j.seed: settled_from(j, booths) for j in runs},
             }
-        plotting.plot_bars(ax, booths, series, "steps per episode on the booth")
-        ax.set_title(f"noisy booth: noise {noise}")
-        ax.set_ylim(0, PBMazeConfig.mpbmaze().episode_limit)
-    axes[0][0].legend(fontsize=8)
-    fig.suptitle("MPBMaze: where the sender stays (greedy evaluation; mean and s.e. over seeds)")
-    figure = plotting.save(fig, args.out / "booths.png")
-    data = {"booths": booths, "summary": summary, "curves": str(plot_visit_curves(jobs, args, booths))}
+    figure = plot_booth_bars(series, booths, args.out / "booths.png")
+    curves_figure = plot_visit_curves(curves, booths, args.out / "booth_curves.png")
+    data = {"booths": booths, "summary": summary, "curves": str(curves_figure)}
     return write_results(args, argv, start, "booths", figure, data)
 
 

@@ -14,7 +14,6 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from sb3_ctd.envs.config import PBMazeConfig
@@ -134,16 +133,32 @@ def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:
     return summary
 
 
-def plot(x: np.ndarray, data: dict[str, dict[str, np.ndarray]], optimal: int, path: Path) -> Path:
-    fig, axes = plt.subplots(1, len(METRICS), figsize=(5 * len(METRICS), 3.8))
+def plot(
+    x: np.ndarray,
+    data: dict[str, dict[str, np.ndarray]],
+    optimal: int,
+    path: Path,
+    title: str | None = None,
+) -> Path:
+    """The CTD figure: per algorithm, the mean over seeds of each metric with its standard error
+    shaded, against training episodes; the optimal steps to the booth dashed.
+
+    :param data: label -> metric -> ``(seeds, evaluations)``, as :func:`curves` returns.
+    :param title: the figure's title (default: what it shows).
+    """
+    fig, axes = plotting.figure(1, len(METRICS), (5.0, 3.6))
+    axes = axes[0]
     for ax, (name, ylabel) in zip(axes, METRICS.items()):
         hline = optimal if name == "steps_to_booth" else None
         plotting.plot_curves(ax, x, {label: d[name] for label, d in data.items()}, ylabel, hline, "optimal")
     axes[0].set_ylim(0, None)
     axes[1].set_ylim(-0.02, 1.02)
     axes[2].set_ylim(-0.02, 1.02)
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Cheap talk discovery on SPBMaze (greedy evaluation; mean and standard error over seeds)")
+    plotting.legend_below(fig, axes)
+    n_seeds = max(len(next(iter(d.values()))) for d in data.values())
+    fig.suptitle(
+        title or f"Cheap talk discovery on SPBMaze (greedy evaluation; mean and s.e. over {n_seeds} seeds)"
+    )
     return plotting.save(fig, path)
 
 

@@ -2,7 +2,8 @@
 
 For each sender cell the value is the largest MI reward (bits, uniform ``p(a)``) over the
 receiver's cells, from :func:`sb3_ctd.mi.mi_heatmap`. Walls are drawn in the wall colour, the
-sender's start is outlined green and costly booths purple, as in the paper. The noise-0.5 booth
+sender's start is outlined green, functional booths cyan (costly ones purple, as in the paper) and
+decoys dotted blue; the legend names each. The noise-0.5 booth
 shows the exact 0.45 bits; the paper prints 0.59 there, which no exact drop model gives.
 
 ``python -m sb3_ctd.experiments.heatmap --out outputs/heatmap`` writes ``mi_heatmap.png`` and the
@@ -32,6 +33,7 @@ from sb3_ctd.mi import mi_heatmap
 _WALL_COLOUR = "#3c3c3c"
 _START_COLOUR = "#2ca02c"
 _COSTLY_COLOUR = "#9b30d0"
+_BOOTH_COLOUR = "#00a6c8"
 _DECOY_COLOUR = "#4a6fa5"
 _CMAP = "YlOrRd"
 _CELL_INCHES = 0.75
@@ -61,13 +63,36 @@ def _outline(ax: Axes, cell: tuple[int, int], colour: str, linestyle: str = "-")
     )
 
 
-def plot_heatmaps(configs: dict[str, PBMazeConfig], path: str | Path, *, command: str | None = None) -> Path:
+def _legend_handles(configs) -> list[Rectangle]:
+    """One legend entry per kind of cell the panels mark (costly booths and decoys only if drawn)."""
+    booths = [b for cfg in configs for b in cfg.booths]
+    decoys = any(cfg.decoys and not cfg.reinit_decoys for cfg in configs)
+    entries = [
+        ("sender start", {"ec": _START_COLOUR}),
+        ("functional booth", {"ec": _BOOTH_COLOUR}) if any(b.cost == 0 for b in booths) else None,
+        ("costly booth", {"ec": _COSTLY_COLOUR}) if any(b.cost > 0 for b in booths) else None,
+        ("decoy booth", {"ec": _DECOY_COLOUR, "ls": ":"}) if decoys else None,
+    ]
+    handles = [
+        Rectangle((0, 0), 1, 1, fill=False, lw=2.5, label=label, **kw) for label, kw in filter(None, entries)
+    ]
+    return [*handles, Rectangle((0, 0), 1, 1, fc=_WALL_COLOUR, label="wall")]
+
+
+def plot_heatmaps(
+    configs: dict[str, PBMazeConfig],
+    path: str | Path,
+    *,
+    command: str | None = None,
+    title: str | None = None,
+) -> Path:
     """Draw one heat-map panel per maze into ``path`` (PNG) and the arrays next to it (``.json``).
 
     All panels share one colour scale, so booths of different capacity compare at a glance. The
     figure is drawn on matplotlib's Agg canvas directly (no pyplot), so no backend is changed.
 
     :param command: the command line to record in the JSON (the result files say how they were made).
+    :param title: the figure's title (default: what it shows).
     :return: the path of the PNG.
     """
     start = time.perf_counter()
@@ -96,8 +121,7 @@ def plot_heatmaps(configs: dict[str, PBMazeConfig], path: str | Path, *, command
                 )
         _outline(ax, cfg.sender_start, _START_COLOUR)
         for booth in cfg.booths:
-            if booth.cost > 0:
-                _outline(ax, booth.position, _COSTLY_COLOUR)
+            _outline(ax, booth.position, _COSTLY_COLOUR if booth.cost > 0 else _BOOTH_COLOUR)
         for decoy in () if cfg.reinit_decoys else cfg.decoys:
             _outline(ax, decoy, _DECOY_COLOUR, linestyle=":")
         ax.set_title(name)
@@ -111,14 +135,9 @@ def plot_heatmaps(configs: dict[str, PBMazeConfig], path: str | Path, *, command
         ax.set_yticks(np.arange(-0.5, values.shape[0]), minor=True)
         ax.grid(which="minor", color="w", lw=1)
         ax.tick_params(which="minor", length=0)
-    fig.suptitle("MI reward per sender cell (the largest over the receiver's cells)")
+    fig.suptitle(title or "MI reward per sender cell (the largest over the receiver's cells)")
     fig.colorbar(image, ax=axes[0].tolist(), label="MI reward (bits)", shrink=0.9, pad=0.02)
-    handles = [
-        Rectangle((0, 0), 1, 1, fill=False, ec=_START_COLOUR, lw=2.5, label="sender start"),
-        Rectangle((0, 0), 1, 1, fill=False, ec=_COSTLY_COLOUR, lw=2.5, label="costly booth"),
-        Rectangle((0, 0), 1, 1, fill=False, ec=_DECOY_COLOUR, lw=2.5, ls=":", label="decoy booth"),
-        Rectangle((0, 0), 1, 1, fc=_WALL_COLOUR, label="wall"),
-    ]
+    handles = _legend_handles(configs.values())
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)
     fig.savefig(path, dpi=150)
 

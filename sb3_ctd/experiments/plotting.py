@@ -46,14 +46,20 @@ def plot_curves(
     hline: float | None = None,
     hline_label: str = "",
 ) -> None:
-    """One mean curve per label with its standard-error band; ``curves[label]`` is ``(seeds, len(x))``."""
-    for label, values in curves.items():
+    """One mean curve per label with its standard-error band; ``curves[label]`` is ``(seeds, len(x))``.
+
+    The reference line ``hline`` is drawn dashed and beneath the curves, and earlier labels above
+    later ones, so that the first curve (CTDL) stays visible where it meets the optimal line or a
+    baseline.
+    """
+    if hline is not None:
+        ax.axhline(hline, color="k", lw=1.2, ls="--", alpha=0.8, zorder=1, label=hline_label or None)
+    for i, (label, values) in enumerate(curves.items()):
         mean, se = mean_se(values)
         colour = COLOURS.get(label)
-        ax.plot(x[: len(mean)], mean, label=label, color=colour, lw=1.5)
-        ax.fill_between(x[: len(mean)], mean - se, mean + se, color=colour, alpha=0.2, lw=0)
-    if hline is not None:
-        ax.axhline(hline, color="grey", lw=1.5, ls="-", alpha=0.7, label=hline_label or None)
+        above = 3 + len(curves) - i
+        ax.plot(x[: len(mean)], mean, label=label, color=colour, lw=1.8, zorder=above)
+        ax.fill_between(x[: len(mean)], mean - se, mean + se, color=colour, alpha=0.2, lw=0, zorder=2)
     ax.set_xlabel("training episodes")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
@@ -64,18 +70,53 @@ def plot_bars(
     groups: Sequence[str],
     series: Mapping[str, np.ndarray],
     ylabel: str,
-) -> None:
-    """Grouped bars: ``series[label]`` is ``(seeds, len(groups))``; bar = mean, error bar = s.e."""
+) -> float:
+    """Grouped bars: ``series[label]`` is ``(seeds, len(groups))``; bar = mean, error bar = s.e.
+
+    :return: the top of the highest error bar, so that a caller setting the y limit cuts none.
+    """
     width = 0.8 / max(len(series), 1)
     positions = np.arange(len(groups))
+    top = 0.0
     for i, (label, values) in enumerate(series.items()):
         mean, se = mean_se(values)
         offset = (i - (len(series) - 1) / 2) * width
         ax.bar(positions + offset, mean, width, yerr=se, capsize=2, label=label, color=COLOURS.get(label))
+        top = max(top, float(np.nanmax(mean + se, initial=0.0)))
     ax.set_xticks(positions)
     ax.set_xticklabels(groups, rotation=0)
     ax.set_ylabel(ylabel)
     ax.grid(axis="y", alpha=0.3)
+    return top
+
+
+def legend_below(fig: plt.Figure, axes: Sequence[plt.Axes]) -> None:
+    """One legend for the whole figure, under the panels, where it covers no data.
+
+    Entries are gathered from every panel (each label once, in order of appearance). The figure
+    must use the constrained layout, which makes room for it.
+    """
+    entries: dict[str, object] = {}
+    for ax in axes:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            entries.setdefault(label, handle)
+    fig.legend(entries.values(), entries.keys(), loc="outside lower center", ncols=min(len(entries), 7))
+
+
+def figure(
+    n_rows: int, n_columns: int, panel_size: tuple[float, float], **kwargs
+) -> tuple[plt.Figure, np.ndarray]:
+    """A figure of ``n_rows x n_columns`` panels (a 2-d array of axes) with the constrained layout,
+    so that titles, labels and a :func:`legend_below` never overlap."""
+    width, height = panel_size
+    return plt.subplots(
+        n_rows,
+        n_columns,
+        figsize=(width * n_columns, height * n_rows),
+        squeeze=False,
+        layout="constrained",
+        **kwargs,
+    )
 
 
 def save(fig: plt.Figure, path: Path) -> Path:

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from sb3_ctd.envs.config import PBMazeConfig
@@ -83,6 +83,26 @@ def probe_sender_policy(
     return {goal: np.mean(values, axis=0).tolist() for goal, values in found.items() if values}
 
 
+def plot_policy(series: Mapping[str, np.ndarray], path: Path, title: str | None = None) -> Path:
+    """The paper's bar plot: the sender's action distribution with both agents on the booths.
+
+    :param series: label -> per-seed distributions ``(seeds, 7)``; bars are the mean over seeds,
+        error bars the standard error, with the uniform policy and the MI maximum (1/3) as lines.
+    :param title: the figure's title (default: what it shows).
+    """
+    fig, axes = plotting.figure(1, 1, (9.0, 3.8))
+    ax = axes[0][0]
+    top = plotting.plot_bars(ax, list(ACTION_NAMES), series, "probability")
+    ax.axhline(1 / len(ACTION_NAMES), color="grey", ls=":", lw=1, label="uniform")
+    ax.axhline(1 / 3, color="grey", ls="--", lw=1, label="1/3 (MI maximum)")
+    ax.set_ylim(0, max(top, 1 / 3) * 1.08)
+    plotting.legend_below(fig, [ax])
+    fig.suptitle(
+        title or "Sender's policy with both agents on the booths (SPBMaze; mean and s.e. over seeds)"
+    )
+    return plotting.save(fig, path)
+
+
 def build_parser(prog: str = "sb3-ctd experiment policy-at-booth") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     ctd.add_ctd_arguments(parser, DEFAULT_ALGORITHMS)
@@ -109,13 +129,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         label: np.array([np.mean([seeds[s][g] for g in GOAL_NAMES], axis=0) for s in sorted(seeds)])
         for label, seeds in per_label.items()
     }
-    fig, ax = plt.subplots(figsize=(9, 3.8))
-    plotting.plot_bars(ax, list(ACTION_NAMES), series, "probability")
-    ax.axhline(1 / len(ACTION_NAMES), color="grey", ls=":", lw=1, label="uniform")
-    ax.axhline(1 / 3, color="grey", ls="--", lw=1, label="1/3 (MI maximum)")
-    ax.legend(fontsize=8, ncol=3)
-    ax.set_title("Sender's policy with both agents on the booths (SPBMaze; mean and s.e. over seeds)")
-    figure = plotting.save(fig, args.out / "policy_at_booth.png")
+    figure = plot_policy(series, args.out / "policy_at_booth.png")
     summary = {
         label: {
             "mean": series[label].mean(axis=0).tolist(),
