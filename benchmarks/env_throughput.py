@@ -4,8 +4,8 @@
 
 Random actions are drawn before the clock starts; the Gymnasium loops reset on episode ends (as a
 learner's rollout does). Each figure is the best of ``--repeats`` runs. The ``DummyVecEnv`` rows
-step 8 envs built by SB3's ``make_vec_env`` (env-steps/s), as SB3's learners do; most of their
-cost is SB3's deep copy of every step's ``info``. Targets: central env >= 1.5x CartPole-v1, MI
+step 8 envs built by SB3's ``make_vec_env`` (env-steps/s), as SB3's learners do, which also
+deep-copies every step's ``info``. Targets: central env >= 1.5x CartPole-v1, MI
 wrapper >= 0.8x the plain env, batched core >= 20 M state-steps/s at batch 4096.
 """
 

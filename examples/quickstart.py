@@ -3,7 +3,7 @@
     python examples/quickstart.py [--out outputs] [--seed 0]
 
 Prints the episode as text, saves its frames as ``OUT/episode.png`` and writes the heat map to
-``OUT/heatmap/mi_heatmap.png`` (+ ``.json``). Takes a few seconds.
+``OUT/heatmap/mi_heatmap.png`` (+ ``.json``).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Configuration of the phone-booth maze (PBMaze): every parameter of the paper's table.
 
-Geometry (DESIGN.md section 2): each room is a band of 3 rows (``y`` in 0, 1, 2) and ``length``
-columns; row 1 is a corridor, rows 0 and 2 are wall except cells that hold a booth (alcoves). The
-receiver's room has one more column, the junction ``x = receiver_length``, whose top and bottom
-cells are the UP and DOWN exits.
+Geometry: each room is a band of 3 rows (``y`` in 0, 1, 2) and ``length`` columns; row 1 is a
+corridor, rows 0 and 2 are wall except cells that hold a booth (alcoves). The receiver's room has
+one more column, the junction ``x = receiver_length``, whose top and bottom cells are the UP and
+DOWN exits.
 """
 
 from __future__ import annotations
@@ -92,9 +92,9 @@ class PBMazeConfig:
     :param intermediate_reward: the size of that reward.
     :param booth_cost_per: what a booth's ``cost`` is charged for: ``"step"`` (every step the
         sender stands on the booth, the paper's "cost of using the booth") or ``"hint"`` (every HINT
-        taken on it, DESIGN.md's first rule). Under ``"hint"`` a sender that does not hint uses a
-        costly booth for free, while the MI reward (uniform p(a)) still pays for standing on it
-        (``docs/results.md``, MPBMaze).
+        taken on it). Under ``"hint"`` a sender that does not hint uses a costly booth for free,
+        while the MI reward (uniform p(a)) still pays for standing on it (``docs/results.md``,
+        MPBMaze).
     :param episode_limit: steps before the episode is truncated.
     """
 

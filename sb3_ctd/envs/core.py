@@ -320,7 +320,7 @@ class Maze:
         """
         s, r = state.sender, state.receiver
         a_s, a_r = np.asarray(sender_action), np.asarray(receiver_action)
-        # flat indices and ``take`` instead of multi-dimensional fancy indexing: 2x faster on big batches
+        # flat indices and ``take``: cheaper than multi-dimensional fancy indexing on big batches
         sra = (s * self.n_receiver_cells + r) * N_ACTIONS + a_s  # into the [nS, nR, 7] tables
         delivered = np.asarray(drop_uniform) < self.p_deliver.take(sra)
         token = (ACTION_TOKEN.take(a_s) * delivered).astype(np.int8, copy=False)
