@@ -1,9 +1,9 @@
 """Configuration of the phone-booth maze (PBMaze): every parameter of the paper's table.
 
-Geometry (DESIGN.md section 2): each room is a band of 3 rows (``y`` in 0, 1, 2) and ``length``
-columns; row 1 is a corridor, rows 0 and 2 are wall except cells that hold a booth (alcoves). The
-receiver's room has one more column, the junction ``x = receiver_length``, whose top and bottom
-cells are the UP and DOWN exits.
+Geometry: each room is a band of 3 rows (``y`` in 0, 1, 2) and ``length`` columns; row 1 is a
+corridor, rows 0 and 2 are wall except cells that hold a booth (alcoves). The receiver's room has
+one more column, the junction ``x = receiver_length``, whose top and bottom cells are the UP and
+DOWN exits.
 """
 
 from __future__ import annotations
@@ -92,9 +92,9 @@ class PBMazeConfig:
     :param intermediate_reward: the size of that reward.
     :param booth_cost_per: what a booth's ``cost`` is charged for: ``"step"`` (every step the
         sender stands on the booth, the paper's "cost of using the booth") or ``"hint"`` (every HINT
-        taken on it, DESIGN.md's first rule). Under ``"hint"`` a sender that does not hint uses a
-        costly booth for free, while the MI reward (uniform p(a)) still pays for standing on it
-        (``docs/results.md``, MPBMaze).
+        taken on it). Under ``"hint"`` a sender that does not hint uses a costly booth for free,
+        while the MI reward (uniform p(a)) still pays for standing on it (``docs/results.md``,
+        MPBMaze).
     :param episode_limit: steps before the episode is truncated.
     """
 
@@ -221,21 +221,6 @@ class PBMazeConfig:
     @property
     def n_decoys(self) -> int:
         return self.decoys if isinstance(self.decoys, int) else len(self.decoys)
-
-    @property
-    def optimal_steps_to_booth(self) -> int:
-        """Fewest sender actions from the start to any functional booth (shortest path on the floor)."""
-        return min(self.steps_to_booths().values())
-
-    def steps_to_booths(self) -> dict[str, int]:
-        """Shortest sender path from the start to each functional booth, on the maze's own walls."""
-        from sb3_ctd.envs.core import Maze  # the dynamics are the one source of truth for paths
-
-        maze = Maze.from_config(self)
-        return {
-            name: maze.shortest_steps(maze.sender_start, [maze.sender_cell(*b.position)])
-            for name, b in zip(self.booth_names, self.booths)
-        }
 
     def replace(self, **changes: Any) -> PBMazeConfig:
         """A copy with some fields changed (validated again)."""
