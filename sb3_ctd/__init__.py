@@ -19,8 +19,11 @@ from sb3_ctd.envs import (
     SingleAgentView,
 )
 from sb3_ctd.iql import IQL, IQLMI
+from sb3_ctd.maa2c import MAA2C
 from sb3_ctd.mi import mi_heatmap, mutual_information
 from sb3_ctd.obl import OBL
+from sb3_ctd.qmix import QMIX
+from sb3_ctd.si import SI
 
 __version__ = "0.1.0"
 
@@ -45,12 +48,15 @@ __all__ = [
     "IQL",
     "IQLMI",
     "JointActionWrapper",
+    "MAA2C",
     "MIRewardWrapper",
     "Maze",
     "OBL",
     "PBMazeConfig",
     "PBMazeEnv",
     "PBMazeParallelEnv",
+    "QMIX",
+    "SI",
     "SingleAgentView",
     "__version__",
     "evaluate",

@@ -37,8 +37,11 @@ ALGORITHMS = {
     "OBL": "obl",
     "IQL+MI": "iql_mi",
     "OBL+IR": "obl_ir",
+    "QMIX": "qmix",
+    "MAA2C": "maa2c",
+    "SI": "si",
 }
-DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL")
+DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL", "QMIX", "MAA2C", "SI")
 METRICS = {
     "steps_to_booth": "steps to the booth",
     "channel_live_fraction": "live-channel fraction",

@@ -29,7 +29,7 @@ from sb3_ctd.experiments.runner import (
     write_results,
 )
 
-DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL", "OBL+IR")
+DEFAULT_ALGORITHMS = ("CTDL", "IQL", "IQL+IR", "OBL", "OBL+IR", "QMIX", "MAA2C", "SI")
 
 
 def shortest_path(next_table: np.ndarray, start: int, targets: set[int]) -> list[int]:

@@ -26,7 +26,10 @@ from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.iql import IQL, IQLMI
+from sb3_ctd.maa2c import MAA2C
 from sb3_ctd.obl import OBL
+from sb3_ctd.qmix import QMIX
+from sb3_ctd.si import SI
 
 _ENV_NAMESPACE = "sb3_ctd/"
 
@@ -79,6 +82,9 @@ register_algorithm(
     ),
 )
 register_algorithm("ctdl", AlgorithmSpec(CTDL, description="cheap talk discovery learning (OBL + MI)"))
+register_algorithm("qmix", AlgorithmSpec(QMIX, description="QMIX: monotonic mixer of recurrent Q-nets"))
+register_algorithm("maa2c", AlgorithmSpec(MAA2C, description="multi-agent A2C, central state critic"))
+register_algorithm("si", AlgorithmSpec(SI, description="IQL + social-influence reward for the sender"))
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:
