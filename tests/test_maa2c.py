@@ -147,11 +147,8 @@ def test_updates_follow_on_policy_batches_with_the_behaviour_probabilities_store
         seen.append(len(buffer))
         logp = buffer.storage["behaviour_log_prob"][: len(buffer)]
         mask = np.arange(buffer.max_length + 1)[None] < buffer.lengths[: len(buffer), None]
-        assert (
-            (logp[mask] <= 0).all()
-            and (logp[mask] >= np.log(1 / 7) - 1e-6).all()
-            or model.num_timesteps > 100
-        )
+        # log mu: 1/7 in the warm-up, then (1 - eps) pi(a) + eps / 7 with eps >= 0.1
+        assert (logp[mask] <= 1e-6).all() and (logp[mask] >= np.log(0.1 / 7) - 1e-6).all()
         return train(gradient_steps, batch_size)
 
     model.train = spy
