@@ -7,7 +7,7 @@ Each learner runs with its defaults through its warm-up (IQL/OBL/CTDL: 1000 rand
 over its wall time, so rollout, updates and logging all count. Runs: IQL on SPBMaze at n_envs 1
 and 8; sb3-contrib ``RecurrentPPO("MultiInputLstmPolicy")`` on the same env (PBMaze's
 ``MultiDiscrete([7, 7])`` joint action and Dict observation need no wrapper); SB3
-``DQN("MlpPolicy")`` on CartPole-v1 as the reference; OBL and CTDL at n_envs 8. The projected
+``DQN("MlpPolicy")`` on CartPole-v1 as the reference; OBL, CTDL, QMIX, MAA2C and SI at n_envs 8. The projected
 wall time of 12 000 SPBMaze episodes uses the mean training episode length. Targets (issue 3):
 IQL >= 10x RecurrentPPO and >= 0.5x DQN-CartPole; CTDL >= 0.5x IQL. One torch thread throughout.
 """
@@ -32,7 +32,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_ctd
-from sb3_ctd import CTDL, IQL, OBL
+from sb3_ctd import CTDL, IQL, MAA2C, OBL, QMIX, SI
 from sb3_ctd.experiments.registry import make_env
 
 EPISODES = 12_000
@@ -101,6 +101,9 @@ def main(argv: list[str] | None = None) -> None:
         ("DQN, CartPole-v1", lambda: DQN("MlpPolicy", gym.make("CartPole-v1"), seed=0), 200),
         ("OBL, SPBMaze, n_envs 8", lambda: OBL("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
         ("CTDL, SPBMaze, n_envs 8", lambda: CTDL("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
+        ("QMIX, SPBMaze, n_envs 8", lambda: QMIX("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
+        ("MAA2C, SPBMaze, n_envs 8", lambda: MAA2C("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
+        ("SI, SPBMaze, n_envs 8", lambda: SI("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
     ]
     print(f"timing {len(runs)} learners for {args.seconds:g} s each", flush=True)
     results = {name: measure(name, build, steps, args.seconds) for name, build, steps in runs}
