@@ -32,7 +32,10 @@ from sb3_ctd.ctdul import CTDUL
 from sb3_ctd.dial import DIAL
 from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.iql import IQL, IQLMI
+from sb3_ctd.maa2c import MAA2C
 from sb3_ctd.obl import OBL
+from sb3_ctd.qmix import QMIX
+from sb3_ctd.si import SI
 
 _ENV_NAMESPACE = "sb3_ctd/"
 
@@ -96,6 +99,13 @@ register_algorithm(
 register_algorithm(
     "ctdl", AlgorithmSpec(CTDL, "CTDL", description="cheap talk discovery learning (OBL + MI)")
 )
+register_algorithm(
+    "qmix", AlgorithmSpec(QMIX, "QMIX", description="QMIX: monotonic mixer of recurrent Q-nets")
+)
+register_algorithm(
+    "maa2c", AlgorithmSpec(MAA2C, "MAA2C", description="multi-agent A2C, central state critic")
+)
+register_algorithm("si", AlgorithmSpec(SI, "SI", description="IQL + social-influence reward for the sender"))
 register_algorithm("dial", AlgorithmSpec(DIAL, "IQL+DIAL", description="IQL + DIAL over delivered episodes"))
 register_algorithm(
     "ctdul",

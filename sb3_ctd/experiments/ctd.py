@@ -33,7 +33,7 @@ from sb3_ctd.training import SettingsError
 
 ENV_ID = "sb3_ctd/SPBMaze-v0"
 #: The paper's CTD figure (registry names; the figure and the JSON show their labels).
-DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl")
+DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "qmix", "maa2c", "si")
 METRICS = {
     "steps_to_booth": "steps to the booth",
     "channel_live_fraction": "live-channel fraction",

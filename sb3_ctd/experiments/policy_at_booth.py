@@ -26,7 +26,7 @@ from sb3_ctd.experiments import ctd, plotting
 from sb3_ctd.experiments.runner import figure_title, run_jobs, write_results
 from sb3_ctd.registry import load_model
 
-DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "obl_ir")
+DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "obl_ir", "qmix", "maa2c", "si")
 
 
 def shortest_path(next_table: np.ndarray, start: int, targets: set[int]) -> list[int]:
