@@ -175,3 +175,17 @@ def test_bad_ctdul_settings_are_named(kwargs):
 def test_bad_dial_settings_are_named(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         DIAL("MlpLstmPolicy", spbmaze(), **kwargs)
+
+
+def test_a_checkpoint_of_a_dial_model_holds_both_replays(tmp_path):
+    from sb3_ctd.common.callbacks import EpisodeCheckpointCallback
+
+    model = filled_dial()
+    callback = EpisodeCheckpointCallback(tmp_path / "checkpoint", 10)
+    callback.init_callback(model)
+    callback.save()
+    names = sorted(p.name for p in (tmp_path / "checkpoint").iterdir())
+    assert names == ["model.zip", "replay.dial.pkl", "replay.pkl", "state.json"]
+    loaded = DIAL.load(tmp_path / "checkpoint" / "model.zip", env=on_booths())
+    loaded.load_replay_buffer(tmp_path / "checkpoint" / "replay.pkl")
+    assert len(loaded.dial_replay_buffer) == len(model.dial_replay_buffer) > 0

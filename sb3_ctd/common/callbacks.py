@@ -183,13 +183,14 @@ class EpisodeCheckpointCallback(EpisodeCallback):
     def save(self) -> None:
         """Write the checkpoint of the model as it is now (also called on an interrupt or a crash,
         and at the end of training, so that a larger budget continues from it)."""
-        self.save_path.mkdir(parents=True, exist_ok=True)
-        model_path, replay_path = self.save_path / "model.zip", self.save_path / "replay.pkl"
-        tmp_model, tmp_replay = self.save_path / "tmp-model.zip", self.save_path / "tmp-replay.pkl"
-        self.model.save(tmp_model)
-        self.model.save_replay_buffer(tmp_replay)
-        os.replace(tmp_model, model_path)
-        os.replace(tmp_replay, replay_path)
+        staging = self.save_path / "tmp"
+        staging.mkdir(parents=True, exist_ok=True)
+        self.model.save(staging / "model.zip")
+        # every file the model writes (DIAL's second replay beside the first, say) moves over
+        self.model.save_replay_buffer(staging / "replay.pkl")
+        for path in staging.iterdir():
+            os.replace(path, self.save_path / path.name)
+        staging.rmdir()
         state = {
             "episodes": self.n_episodes,
             "timesteps": self.num_timesteps,

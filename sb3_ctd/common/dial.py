@@ -49,9 +49,12 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
     :param dial_buffer_size: capacity of DIAL's replay in transitions (whole episodes in which at
         least one message was delivered).
     :param dial_batch_size: episodes per DIAL update (one with every gradient update).
-    :param dru_sigma: std of the DRU's training noise (the paper does not give it).
+    :param dru_sigma: std of the DRU's training noise (the paper does not give it; 0.5 with
+        ``message_scale=5`` is what the utilization results in ``docs/results.md`` were measured
+        with).
     :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
-        small message move the receiver's input further).
+        small message move the receiver's input further, so a goal-dependent message forms from
+        messages near 0).
     """
 
     def __init__(
@@ -60,8 +63,8 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
         env,
         dial_buffer_size: int = 10_000,
         dial_batch_size: int = 32,
-        dru_sigma: float = 2.0,
-        message_scale: float = 1.0,
+        dru_sigma: float = 0.5,
+        message_scale: float = 5.0,
         **kwargs: Any,
     ):
         if dial_buffer_size <= 0 or dial_batch_size <= 0:
