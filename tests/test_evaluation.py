@@ -34,6 +34,10 @@ KEYS = {
     "channel_live_fraction",
     "sender_policy_at_booth",
     "delivery_fraction",
+    "delivery_exit_fraction",
+    "correct_after_delivery",
+    "token_exit",
+    "sender_message",
     "n_episodes",
 }
 
@@ -261,3 +265,55 @@ def test_eval_callback_logs_every_eval_freq_episodes(tmp_path):
 def test_package_exports():
     for name in ("IQL", "OBL", "CTDL", "evaluate", "CTDEvalCallback"):
         assert name in sb3_ctd.__all__ and hasattr(sb3_ctd, name)
+
+
+class Protocol:
+    """A closed-loop protocol on SPBMaze: the sender walks to its booth and hints the goal (or the
+    other one, ``lie``); the receiver waits on its booth for a token, walks the 4 cells to the
+    junction and takes the exit the token names. State per env: (step, token heard, step heard)."""
+
+    def __init__(self, lie: bool = False):
+        self.lie = lie
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        n = len(obs["sender"])
+        zeros = np.zeros(n, dtype=int)
+        t, heard, heard_at = (zeros, zeros, zeros) if state is None else state
+        t, heard = np.where(episode_start, 0, t), np.where(episode_start, 0, heard)
+        token = obs["receiver"][:, -1].astype(int)
+        heard_at = np.where((heard == 0) & (token != 0), t, heard_at)
+        heard = np.where(token != 0, token, heard)
+        goal_up = obs["sender"][:, -2] == 1
+        sender = np.where(t < 3, RIGHT, np.where(goal_up != self.lie, HINT_UP, HINT_DOWN))
+        exit_ = np.where(heard < 0, UP, DOWN)
+        walk = np.where(t - heard_at < 4, RIGHT, exit_)
+        receiver = np.where(heard != 0, walk, np.where(t < 2, LEFT, NOOP))
+        return np.stack([sender, receiver], axis=1), (t + 1, heard, heard_at)
+
+
+@pytest.mark.parametrize("lie", [False, True])
+def test_utilization_metrics_of_a_protocol_by_hand(lie):
+    metrics = evaluate(Protocol(lie), spbmaze(), n_eval_episodes=20, seed=0)
+    assert metrics["delivery_fraction"] == 1.0 and metrics["delivery_exit_fraction"] == 1.0
+    assert metrics["correct_after_delivery"] == (0.0 if lie else 1.0)
+    assert metrics["mean_return"] == (-0.5 if lie else 1.0)
+    table = metrics["token_exit"]
+    assert sum(table.values()) == 20 and table["-1/down"] == table["+1/up"] == 0
+    assert table["-1/up"] > 0 and table["+1/down"] > 0
+    assert metrics["sender_message"] == {"up": None, "down": None}  # a scripted policy sends none
+
+
+def test_utilization_metrics_without_deliveries():
+    metrics = evaluate(Scripted([NOOP], [RIGHT, RIGHT, UP]), spbmaze(), n_eval_episodes=4)
+    assert metrics["delivery_exit_fraction"] == 0.0 and metrics["correct_after_delivery"] is None
+    assert sum(metrics["token_exit"].values()) == 0
+
+
+def test_a_models_sender_message_is_averaged_per_goal_on_the_live_channel():
+    model = IQL("MlpLstmPolicy", gym.make("sb3_ctd/SPBMaze-v0"), seed=0)
+    with th.no_grad():
+        model.policy.q_net["sender"].message.weight.zero_()
+        model.policy.q_net["sender"].message.bias.fill_(0.7)
+    config = PBMazeConfig.spbmaze().replace(sender_start=(7, 1), receiver_start=(0, 1))
+    metrics = evaluate(model, PBMazeEnv(config), n_eval_episodes=6)
+    assert metrics["sender_message"]["up"] == pytest.approx(0.7) == metrics["sender_message"]["down"]

@@ -18,7 +18,7 @@ from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, N_ACTIONS, Maze
+from sb3_ctd.envs.core import ACTION_NAMES, ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze
 
 
 class RecurrentPredictor(Protocol):
@@ -44,19 +44,26 @@ class _Episode:
     """Running statistics of one episode; ``observe`` sees the info of each post-step state."""
 
     first_booth: int | None  # actions before the sender first stood on a functional booth
+    goal: str = ""
     length: int = 0
     ret: float = 0.0  # the task return
     shaped_ret: float = 0.0  # the return the env paid (the task return unless a wrapper shapes it)
     live: int = 0
     delivered: bool = False
+    token: int = 0  # the last token delivered (-1 HINT-UP, +1 HINT-DOWN; 0: none)
+    exit: str | None = None  # the exit the receiver took ("up", "down"; None: no exit)
     visits: Counter = field(default_factory=Counter)
 
     @classmethod
     def start(cls, info: dict[str, Any]) -> _Episode:
-        return cls(first_booth=0 if info["booth"] is not None else None)
+        return cls(first_booth=0 if info["booth"] is not None else None, goal=info["goal"])
 
-    def observe(self, reward: float, info: dict[str, Any]) -> None:
+    def observe(self, reward: float, info: dict[str, Any], sender_action: int, done: bool) -> None:
         self.length += 1
+        if info["message_delivered"]:
+            self.token = int(ACTION_TOKEN[sender_action])
+        if done and not info.get("TimeLimit.truncated", False):
+            self.exit = GOAL_NAMES[0] if info["receiver_pos"][1] == 0 else GOAL_NAMES[1]
         self.ret += info.get("task_reward", reward)
         self.shaped_ret += reward
         if info["booth"] is not None:
@@ -105,7 +112,12 @@ def evaluate(
         (goal -> the sender's 7 action probabilities averaged over the states acted in with the
         channel live, None for a goal never live; without ``action_probabilities`` the
         frequencies of the actions it took there),
-        ``delivery_fraction`` (episodes with a delivered message) and ``n_episodes``.
+        ``delivery_fraction`` (episodes with a delivered message), ``delivery_exit_fraction``
+        (episodes with a delivered message and then an exit), ``correct_after_delivery`` (of those,
+        the fraction whose exit was the goal's; None without any), ``token_exit`` (``"-1/up"``
+        -> count: the last token delivered and the exit taken, over those episodes),
+        ``sender_message`` (goal -> the sender's mean real-valued message on the live channel; None
+        for a goal never live or a model without messages) and ``n_episodes``.
     """
     if n_eval_episodes < 1:
         raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
@@ -114,8 +126,10 @@ def evaluate(
     if isinstance(model, BaseAlgorithm):
         check_for_correct_spaces(vec_env, model.observation_space, model.action_space)
         action_probabilities = getattr(model.policy, "action_probabilities", None)
+        sender_messages = getattr(model.policy, "sender_messages", None)
     else:
         action_probabilities = getattr(model, "action_probabilities", None)
+        sender_messages = getattr(model, "sender_messages", None)
 
     n_envs = vec_env.num_envs
     # each env plays a fixed share, so that short episodes are not over-represented (as SB3 does)
@@ -131,6 +145,7 @@ def evaluate(
     finished: list[_Episode] = []
     policy_sum = {goal: np.zeros(N_ACTIONS) for goal in GOAL_NAMES}
     policy_count = dict.fromkeys(GOAL_NAMES, 0)
+    message_sum = dict.fromkeys(GOAL_NAMES, 0.0)
     state, episode_start = None, np.ones(n_envs, dtype=bool)
     while (counts < targets).any():
         live = [i for i in range(n_envs) if counts[i] < targets[i] and infos[i]["channel_live"]]
@@ -142,15 +157,21 @@ def evaluate(
         )
         if live and action_probabilities is None:
             sender_probs = np.eye(N_ACTIONS)[np.asarray(actions)[:, 0]]
+        if live and sender_messages is not None:
+            messages = sender_messages(observation, state, episode_start)
         for i in live:
             policy_sum[infos[i]["goal"]] += sender_probs[i]
             policy_count[infos[i]["goal"]] += 1
+            if sender_messages is not None:
+                message_sum[infos[i]["goal"]] += float(messages[i])
         observation, rewards, dones, step_infos = vec_env.step(actions)
         for i in range(n_envs):
             infos[i] = step_infos[i]
             if counts[i] >= targets[i]:
                 continue
-            running[i].observe(float(rewards[i]), step_infos[i])
+            running[i].observe(
+                float(rewards[i]), step_infos[i], int(np.asarray(actions)[i, 0]), bool(dones[i])
+            )
             if dones[i]:
                 finished.append(running[i])
                 counts[i] += 1
@@ -178,7 +199,29 @@ def evaluate(
             for goal in GOAL_NAMES
         },
         "delivery_fraction": float(np.mean([e.delivered for e in finished])),
+        **utilization_metrics(finished),
+        "sender_message": {
+            goal: message_sum[goal] / policy_count[goal]
+            if sender_messages is not None and policy_count[goal]
+            else None
+            for goal in GOAL_NAMES
+        },
         "n_episodes": len(finished),
+    }
+
+
+def utilization_metrics(episodes: list[_Episode]) -> dict[str, Any]:
+    """How the channel is used: the fraction of episodes in which a message was delivered and the
+    receiver then left by an exit, the fraction of those whose exit was the correct one, and the
+    token -> exit table (the last token delivered, the exit taken) of those episodes."""
+    informed = [e for e in episodes if e.delivered and e.exit is not None]
+    table = {f"{token:+d}/{exit_}": 0 for token in (-1, 1) for exit_ in GOAL_NAMES}
+    for e in informed:
+        table[f"{e.token:+d}/{e.exit}"] += 1
+    return {
+        "delivery_exit_fraction": len(informed) / len(episodes),
+        "correct_after_delivery": float(np.mean([e.exit == e.goal for e in informed])) if informed else None,
+        "token_exit": table,
     }
 
 

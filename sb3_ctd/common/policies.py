@@ -296,6 +296,15 @@ class MlpLstmPolicy(BasePolicy):
         probs, _, _, new_state, _ = self._forward_numpy(observation, state, episode_start)
         return probs, new_state
 
+    def sender_messages(
+        self,
+        observation: dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The sender's real-valued DIAL message ``(n_envs,)`` for these observations."""
+        return self._forward_numpy(observation, state, episode_start)[2]
+
     def _forward_numpy(self, observation, state, episode_start):
         self.set_training_mode(False)
         obs_tensor, lstm_state, starts, vectorized = self._prepare(observation, state, episode_start)
