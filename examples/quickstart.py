@@ -1,14 +1,26 @@
-"""Quick start: play one random SPBMaze episode, picture it, and draw the paper's MI heat map.
+"""Quick start: cheap talk discovery and utilization on SPBMaze in a few minutes.
 
-    python examples/quickstart.py [--out outputs] [--seed 0]
+    python examples/quickstart.py [--out outputs] [--seed 0] [--discovery-episodes 600]
 
-Prints the episode as text, saves its frames as ``OUT/episode.png`` and writes the heat map to
-``OUT/heatmap/mi_heatmap.png`` (+ ``.json``).
+1. Trains CTDL from scratch for a few hundred episodes and prints its greedy evaluation: the
+   sender finds the phone booth and hints while the receiver waits on its own (discovery).
+2. Replays the CTDUL policy shipped with the package greedily (utilization): the token -> exit
+   table over 100 episodes, and one episode per goal printed as text and saved as
+   ``OUT/ctdul_episode_up.png`` / ``..._down.png``.
+3. Saves a random episode (``OUT/episode.png``) and the paper's MI heat map (``OUT/heatmap/``).
+
+The shipped policy was trained with CTDUL's defaults on seed 0 for 20 000 episodes; to retrain
+it (about an hour on 2 cores) and export its policy::
+
+    sb3-ctd train ctdul --env SPBMaze-v0 --episodes 20000 --seed 0 --out runs/ctdul/0
+    python -c "from sb3_ctd import CTDUL; model = CTDUL.load('runs/ctdul/0/model.zip'); \\
+        model.policy.save('ctdul_spbmaze.zip')"
 """
 
 from __future__ import annotations
 
 import argparse
+from importlib.resources import files
 from pathlib import Path
 
 import gymnasium as gym
@@ -17,40 +29,65 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
+from sb3_ctd import CTDL, evaluate
+from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.envs.core import ACTION_NAMES, Maze
 from sb3_ctd.envs.render import legend_entries, render_rgb_array
 from sb3_ctd.experiments import heatmap
 
 
-def play_random_episode(seed: int) -> tuple[list[np.ndarray], list[str], Maze]:
-    """Random joint actions until the episode ends; prints each state, returns frames, captions
-    and the maze played (for the legend)."""
+def play_episode(
+    seed: int, policy: MlpLstmPolicy | None = None, quiet: bool = False
+) -> tuple[list[np.ndarray], list[str], Maze, float]:
+    """One SPBMaze episode, greedy with ``policy`` (random without one); prints each state unless
+    ``quiet``, returns the frames, their captions, the maze played and the return."""
     env = gym.make("sb3_ctd/SPBMaze-v0", render_mode="ansi")
     env.action_space.seed(seed)
-    _, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     maze = env.unwrapped
     frames, captions = [render_rgb_array(maze.maze, maze.maze_state)], [f"start, goal {info['goal']}"]
-    print(env.render())
-    total, done = 0.0, False
+    say = (lambda *_: None) if quiet else print
+    say(env.render())
+    total, done, state, start = 0.0, False, None, np.ones(1, dtype=bool)
     while not done:
-        action = env.action_space.sample()
-        _, reward, terminated, truncated, info = env.step(action)
+        if policy is None:
+            action = env.action_space.sample()
+        else:
+            action, state = policy.predict(obs, state, start, deterministic=True)
+            start = np.zeros(1, dtype=bool)
+        obs, reward, terminated, truncated, info = env.step(action)
         total += reward
         done = terminated or truncated
         sender, receiver = (ACTION_NAMES[a] for a in action)
         caption = f"t={len(frames)}  S:{sender}  R:{receiver}  r={reward:+.1f}"
         if info["message_delivered"]:
             caption += "  (hint heard)"
-        print(caption, f"mi={info['mi']:.2f}")
-        print(env.render())
+        say(caption)
+        say(env.render())
         frames.append(render_rgb_array(maze.maze, maze.maze_state))
         captions.append(caption)
     ending = "terminated at an exit" if terminated else "truncated at the episode limit"
-    print(f"episode {ending} after {len(frames) - 1} steps, return {total:+.2f}")
+    say(f"episode {ending} after {len(frames) - 1} steps, return {total:+.2f}")
     env.close()
-    return frames, captions, maze.maze
+    return frames, captions, maze.maze, total
+
+
+def discover(seed: int, episodes: int) -> dict:
+    """Train CTDL from scratch for ``episodes`` episodes and return its greedy evaluation: within a
+    few hundred episodes the sender walks to its booth and hints while the receiver waits on its."""
+    env = make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=8, seed=seed)
+    model = CTDL("MlpLstmPolicy", env, seed=seed)
+    model.learn(10**7, callback=StopTrainingOnMaxEpisodes(-(-episodes // 8)))
+    return evaluate(model, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=20, seed=seed)
+
+
+def trained_ctdul() -> MlpLstmPolicy:
+    """The CTDUL policy shipped with the package (trained on SPBMaze; see this file's docstring)."""
+    return MlpLstmPolicy.load(files("sb3_ctd.data").joinpath("ctdul_spbmaze.zip"), device="cpu")
 
 
 def legend_handles(maze: Maze) -> list:
@@ -104,11 +141,42 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", type=Path, default=Path("outputs"), help="output directory")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--discovery-episodes", type=int, default=600, help="CTDL's training episodes (0: skip it)"
+    )
     args = parser.parse_args(argv)
-    frames, captions, maze = play_random_episode(args.seed)
+    if args.discovery_episodes:
+        print(f"1. CTDL from scratch, {args.discovery_episodes} episodes (cheap talk discovery) ...")
+        metrics = discover(args.seed, args.discovery_episodes)
+        print(
+            f"   greedy: steps to the booth {metrics['steps_to_booth']:.1f} (optimal "
+            f"{metrics['optimal_steps_to_booth']}), live-channel fraction "
+            f"{metrics['channel_live_fraction']:.2f}, episodes with a delivered hint "
+            f"{metrics['delivery_fraction']:.2f}, task return {metrics['mean_return']:.2f}"
+        )
+    print("2. The shipped CTDUL policy (cheap talk utilization), greedy:")
+    policy = trained_ctdul()
+    metrics = evaluate(policy, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=100, seed=args.seed)
+    print(f"   task return {metrics['mean_return']:.2f} over 100 episodes; last token -> exit taken:")
+    for key, count in metrics["token_exit"].items():
+        token, exit_ = key.split("/")
+        print(f"   token {token}: exit {exit_:<4} {count:3d} episodes")
+    for goal in ("up", "down"):
+        seed = next(s for s in range(args.seed, args.seed + 100) if _goal(s) == goal)
+        frames, captions, maze, total = play_episode(seed, policy, quiet=goal == "down")
+        path = args.out / f"ctdul_episode_{goal}.png"
+        title = f"CTDUL, goal {goal}: the receiver waits for the hint, then takes the exit it names"
+        save_frames(frames, captions, maze, path, title=title)
+        print(f"wrote {path} (return {total:+.1f})")
+    frames, captions, maze, _ = play_episode(args.seed, quiet=True)
     save_frames(frames, captions, maze, args.out / "episode.png")
-    print(f"wrote {args.out / 'episode.png'}")
+    print(f"wrote {args.out / 'episode.png'} (a random episode)")
     heatmap.main(["--out", str(args.out / "heatmap")])
+
+
+def _goal(seed: int) -> str:
+    """The goal an SPBMaze episode reset with ``seed`` draws."""
+    return gym.make("sb3_ctd/SPBMaze-v0").reset(seed=seed)[1]["goal"]
 
 
 if __name__ == "__main__":

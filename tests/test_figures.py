@@ -176,7 +176,7 @@ def test_episode_frames_colour_the_goal_exit_and_the_strip_has_a_legend(tmp_path
         assert tuple(image[correct_y * cell + cell // 2, exit_x]) == colours["exit of the goal (correct)"]
         assert tuple(image[wrong_y * cell + cell // 2, exit_x]) == colours["other exit (wrong)"]
     example = runpy.run_path(str(EXAMPLES / "quickstart.py"))
-    frames, captions, played = example["play_random_episode"](0)
+    frames, captions, played, _ = example["play_episode"](0)
     fig = example["save_frames"](frames, captions, played, tmp_path / "episode.png", title="smoke run")
     assert is_png(tmp_path / "episode.png") and fig._suptitle.get_text() == "smoke run"
     labels = legend_labels(fig)

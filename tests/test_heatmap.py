@@ -66,11 +66,14 @@ def test_runs_as_a_module(tmp_path):
     assert (tmp_path / "mi_heatmap.png").exists() and "wrote" in out.stdout
 
 
-def test_quickstart_example_writes_the_episode_and_the_heat_map(tmp_path, capsys):
+def test_quickstart_example_discovers_replays_ctdul_and_draws_the_heat_map(tmp_path, capsys):
     example = runpy.run_path(str(Path(__file__).parents[1] / "examples" / "quickstart.py"))
-    example["main"](["--out", str(tmp_path), "--seed", "1"])
+    example["main"](["--out", str(tmp_path), "--seed", "1", "--discovery-episodes", "16"])
     printed = capsys.readouterr().out
-    assert "episode" in printed and "goal=" in printed
+    assert "steps to the booth" in printed and "task return 1.00 over 100 episodes" in printed
+    assert "(hint heard)" in printed and "return +1.0" in printed
+    for goal in ("up", "down"):
+        assert matplotlib.image.imread(tmp_path / f"ctdul_episode_{goal}.png").shape[0] > 200
     frames = matplotlib.image.imread(tmp_path / "episode.png")
     assert frames.shape[0] > 200 and frames.shape[1] > 200
     assert (tmp_path / "heatmap" / "mi_heatmap.png").exists() and (

@@ -112,8 +112,9 @@ class MlpLstmPolicy(BasePolicy):
     :param temperature: the Boltzmann temperature of :meth:`action_probabilities` (the policy's
         distribution, softmax of Q over the temperature).
 
-    ``message_hints`` (an attribute, False by default; DIAL learners set it) makes :meth:`predict`
-    choose the sender's hint by the sign of its message (:func:`hints_from_messages`).
+    :param message_hints: :meth:`predict` chooses the sender's hint by the sign of its message
+        (:func:`hints_from_messages`); DIAL learners set it while DIAL is on, and a policy saved
+        on its own keeps it.
     """
 
     def __init__(
@@ -126,6 +127,7 @@ class MlpLstmPolicy(BasePolicy):
         temperature: float = 1.0,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        message_hints: bool = False,
     ):
         super().__init__(
             observation_space,
@@ -144,7 +146,7 @@ class MlpLstmPolicy(BasePolicy):
         self.hidden_size = hidden_size
         self.temperature = float(temperature)
         self.n_actions = [int(n) for n in action_space.nvec]
-        self.message_hints = False
+        self.message_hints = bool(message_hints)
         self.q_net = self._make_networks()
         self.q_net_target = self._make_networks()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
@@ -196,6 +198,7 @@ class MlpLstmPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
+        data.pop("normalize_images", None)  # flat vector observations: never images
         data.update(
             lstm_hidden_size=self.lstm_hidden_size,
             hidden_size=self.hidden_size,
@@ -203,6 +206,7 @@ class MlpLstmPolicy(BasePolicy):
             lr_schedule=self._dummy_schedule,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
+            message_hints=self.message_hints,
         )
         return data
 
