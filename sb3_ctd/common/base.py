@@ -74,9 +74,18 @@ class StepContext(NamedTuple):
 
 def reset_states(state: LSTMStates, episode_start: np.ndarray) -> LSTMStates:
     """Zero the recurrent state of the envs whose episode starts now."""
+    if not np.any(episode_start):
+        return state
     keep = th.as_tensor(~np.asarray(episode_start, dtype=bool), dtype=state.h.dtype, device=state.h.device)
     keep = keep.view(1, -1, 1)
     return LSTMStates(state.h * keep, state.c * keep)
+
+
+def observed_steps(batch: EpisodeBatch) -> th.Tensor:
+    """Which of the batch's ``T + 1`` observations each episode has, ``(B, T + 1)`` bool: its
+    ``length + 1`` first ones (the last is the final observation), not the padding after them."""
+    horizon = batch.observations[AGENTS[0]].shape[1]
+    return th.arange(horizon, device=batch.lengths.device) <= batch.lengths[:, None]
 
 
 def batch_first(output: CNetOutput) -> CNetOutput:
@@ -348,7 +357,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         per episode until the next target copy (:meth:`EpisodeReplayBuffer.cached`).
         """
         agent = AGENTS[agent_index]
-        q_target = self.policy.q_net_target[agent](batch.observations[agent].transpose(0, 1)).q_values
+        net = self.policy.q_net_target[agent]
+        q_target = net(batch.observations[agent].transpose(0, 1), steps=observed_steps(batch).t()).q_values
         return q_target.transpose(0, 1)[:, 1:]
 
     def _td_targets(
@@ -373,9 +383,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     def _unroll(self, batch: EpisodeBatch, agent: str, observations: th.Tensor | None = None) -> CNetOutput:
         """Agent ``agent``'s online network over the batch's episodes (batch-first), from a zero
-        state; ``observations`` replaces the stored ones (DIAL's live messages)."""
+        state; ``observations`` replaces the stored ones (DIAL's live messages). The heads run on
+        each episode's observations only: Q-values and messages after its last one are 0."""
         obs = batch.observations[agent] if observations is None else observations
-        return batch_first(self.policy.q_net[agent](obs.transpose(0, 1)))
+        return batch_first(self.policy.q_net[agent](obs.transpose(0, 1), steps=observed_steps(batch).t()))
 
     def _cached_target_outputs(self, buffer: EpisodeReplayBuffer, batch: EpisodeBatch, agent_index: int):
         """:meth:`_target_outputs`, computed once per stored episode and target copy."""
@@ -422,7 +433,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             loss = th.stack(list(losses.values())).sum()
             self.policy.optimizer.zero_grad()
             loss.backward()
-            th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm)
+            # foreach: one call for all norms and one for the scaling, the same values as the loop
+            th.nn.utils.clip_grad_norm_(parameters, self.max_grad_norm, foreach=True)
             self.policy.optimizer.step()
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:

@@ -6,6 +6,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
@@ -64,9 +65,30 @@ class CNet(nn.Module):
             else:
                 nn.init.zeros_(param)
 
-    def forward(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor] | None = None) -> CNetOutput:
+    def forward(
+        self,
+        obs: th.Tensor,
+        state: tuple[th.Tensor, th.Tensor] | None = None,
+        steps: th.Tensor | None = None,
+    ) -> CNetOutput:
+        """The unroll of ``obs`` ``(T, B, d)`` from ``state`` (None: zeros).
+
+        ``steps`` (bool, ``(T, B)``) marks the steps whose Q-values and messages are needed (those of
+        each episode, not the padding after it): the heads run on those rows only and the others'
+        outputs are 0. The LSTM still runs over every step (one call over the padded batch is
+        cheaper on the CPU than any split of it), and ``features`` holds all of them.
+        """
         features, new_state = self.lstm(obs, state)
-        return self._heads(features, new_state)
+        if steps is None:
+            return self._heads(features, new_state)
+        rows = steps.reshape(-1).nonzero().squeeze(-1)
+        flat = features.reshape(-1, features.shape[-1])
+        if len(rows) == len(flat):
+            return self._heads(features, new_state)
+        out = self._heads(flat.index_select(0, rows), new_state)
+        q_values = flat.new_zeros(len(flat), out.q_values.shape[-1]).index_copy(0, rows, out.q_values)
+        message = flat.new_zeros(len(flat)).index_copy(0, rows, out.message)
+        return CNetOutput(q_values.view(*steps.shape, -1), message.view(steps.shape), new_state, features)
 
     def step(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
         """One time step, ``obs`` ``(B, d)`` and ``state`` each ``(B, hidden)``; outputs without the
@@ -83,10 +105,17 @@ class CNet(nn.Module):
         )
 
     def _heads(self, features: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
-        hidden = self.trunk(features)
-        advantage = self.advantage(hidden)
-        q_values = self.value(hidden) + advantage - advantage.mean(dim=-1, keepdim=True)
-        return CNetOutput(q_values, self.message(hidden).squeeze(-1), state, features)
+        # the layers' functions called directly: the same maths as calling the modules, without
+        # their per-call overhead (a tenth of a rollout step's network time)
+        first, second = self.trunk[0], self.trunk[2]
+        hidden = F.relu(
+            F.linear(F.relu(F.linear(features, first.weight, first.bias)), second.weight, second.bias)
+        )
+        advantage = F.linear(hidden, self.advantage.weight, self.advantage.bias)
+        value = F.linear(hidden, self.value.weight, self.value.bias)
+        q_values = value + advantage - advantage.mean(dim=-1, keepdim=True)
+        message = F.linear(hidden, self.message.weight, self.message.bias).squeeze(-1)
+        return CNetOutput(q_values, message, state, features)
 
     def states_along(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """LSTM ``(h, c)`` after each step of ``obs`` ``(T, B, d)``, each ``(T, B, hidden)``, from a zero
