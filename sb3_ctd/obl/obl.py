@@ -136,7 +136,8 @@ class OBL(RecurrentMultiAgentAlgorithm):
             maze, real, b["alpha"][idx], b["receiver_prev"][idx], self._rng
         )
         fict = [for_sender, for_receiver]  # s'_t for learner k, in AGENTS order
-        rows = th.as_tensor(idx, device=self.device)
+        every = n == len(context.actions)  # one maze for all envs (no redrawn decoys): no row picking
+        rows = slice(None) if every else th.as_tensor(idx, device=self.device)
         before = [(context.state_before.h[j, rows], context.state_before.c[j, rows]) for j in range(2)]
         after = [(context.state_after.h[j, rows], context.state_after.c[j, rows]) for j in range(2)]
         # step 1: learner k's real action; its partner 1-k reads s'_t from its real state (one call
