@@ -26,11 +26,11 @@ def on_booths() -> gym.Env:
     return gym.make("sb3_ctd/PBMaze-v0", config=config)
 
 
-def filled_dial(**kwargs) -> DIAL:
+def filled_dial(steps: int = 400, **kwargs) -> DIAL:
     """A DIAL model whose DIAL replay holds delivered episodes (random play from the booths)."""
     model = DIAL("MlpLstmPolicy", on_booths(), seed=0, **{**TINY, **kwargs})
     model.learning_starts = 10**6  # random play only: fill the replays without training
-    model.learn(400)
+    model.learn(steps)
     assert len(model.dial_replay_buffer) > 0
     return model
 
@@ -189,3 +189,43 @@ def test_a_checkpoint_of_a_dial_model_holds_both_replays(tmp_path):
     loaded = DIAL.load(tmp_path / "checkpoint" / "model.zip", env=on_booths())
     loaded.load_replay_buffer(tmp_path / "checkpoint" / "replay.pkl")
     assert len(loaded.dial_replay_buffer) == len(model.dial_replay_buffer) > 0
+
+
+def test_mirrored_exits_are_true_episodes_of_the_other_goal():
+    """Replayed through the simulator with the other goal, the relabelled actions give exactly the
+    relabelled observations and rewards."""
+    from sb3_ctd.common.dial import mirrored_exits
+    from sb3_ctd.envs.core import Maze
+
+    model = filled_dial(steps=6000)
+    maze = Maze.from_config(model.maze_config)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    mirrored = mirrored_exits(maze, batch)
+    assert mirrored is not None and 0 < len(mirrored.lengths) < len(batch.lengths)
+    goals = mirrored.observations["sender"][:, 0, -2:].argmax(-1).numpy()  # [1, 0]: up
+    for i in range(len(mirrored.lengths)):
+        state = maze.reset_state(np.array(goals[i]))
+        length = int(mirrored.lengths[i])
+        for t in range(length + 1):
+            for agent, obs in (
+                ("sender", maze.sender_observation(state.sender, state.goal)),
+                ("receiver", maze.receiver_observation(state.receiver, state.token)),
+            ):
+                np.testing.assert_array_equal(mirrored.observations[agent][i, t].numpy(), obs)
+            if t == length:
+                break
+            a_s, a_r = mirrored.actions[i, t].numpy()
+            result = maze.step(state, np.array(a_s), np.array(a_r), np.array(0.0))
+            assert result.reward == pytest.approx(float(mirrored.rewards[i, t]))
+            state = result.state
+        assert result.terminated
+
+
+def test_mirrored_exits_reach_the_senders_message_head():
+    model = filled_dial(steps=6000, dru_sigma=0.0, mirror_exits=True)
+    batch = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
+    model.policy.q_net.zero_grad()
+    losses = model._mirror_losses(batch)
+    assert set(losses) == {"dial_mirror_receiver_td_loss"}
+    losses["dial_mirror_receiver_td_loss"].backward()
+    assert model.policy.q_net["sender"].message.weight.grad.abs().sum() > 0

@@ -23,6 +23,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, check_non_negative
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_ctd.common.policies import AGENTS, CNetOutput, hints_from_messages
+from sb3_ctd.envs.core import DOWN, UP, Maze
 
 
 def dru(messages: th.Tensor, sigma: float, scale: float = 1.0, training: bool = True) -> th.Tensor:
@@ -43,6 +44,55 @@ def with_live_tokens(receiver_obs: th.Tensor, delivered: th.Tensor, tokens: th.T
     return th.cat([receiver_obs[..., :-1], token.unsqueeze(-1)], dim=-1)
 
 
+def mirrored_exits(maze: Maze, batch: EpisodeBatch) -> EpisodeBatch | None:
+    """The episodes of ``batch`` that ended with the receiver stepping from the junction into an
+    exit, relabelled with the other goal and the other exit, or None when there are none.
+
+    The receiver's observations never show the goal, and every reward but the exit's is decided
+    by positions, so such an episode is also a true episode of the other goal in which the
+    receiver took the other exit, with the same reward (correct stays correct): only the sender's
+    goal bits, the receiver's last action and the cell its final observation shows change. The
+    tokens it heard are replaced by the sender's live messages in DIAL's unroll anyway. The
+    relabelled batch is not from a replay (``indices`` None): its target outputs are computed.
+    """
+    length = maze.config.receiver_length
+    up, down = maze.receiver_cell(length, 0), maze.receiver_cell(length, 2)
+    junction = maze.receiver_cell(length, 1)
+    cells = maze.n_receiver_cells
+    rows = th.arange(len(batch.lengths), device=batch.lengths.device)
+    last = batch.lengths - 1
+    receiver = batch.observations[AGENTS[1]]
+    at_junction = receiver[rows, last, 2 * cells + junction] == 1
+    action = batch.actions[rows, last, 1]
+    exits = batch.terminated[rows, last] & at_junction & ((action == UP) | (action == DOWN))
+    if not exits.any():
+        return None
+    keep = exits.nonzero().squeeze(1)
+    pick = lambda t: t[keep]  # noqa: E731
+    sender = pick(batch.observations[AGENTS[0]]).clone()
+    goal = 3 * maze.n_sender_cells
+    sender[..., goal : goal + 2] = sender[..., goal : goal + 2].flip(-1)
+    receiver = pick(receiver).clone()
+    final = pick(batch.lengths)
+    k = th.arange(len(keep), device=keep.device)
+    agent = receiver[k, final, 2 * cells :]  # the final observation's agent cells (and the token)
+    agent[:, [up, down]] = agent[:, [down, up]]
+    receiver[k, final, 2 * cells :] = agent
+    actions = pick(batch.actions).clone()
+    actions[k, final - 1, 1] = UP + DOWN - actions[k, final - 1, 1]
+    return EpisodeBatch(
+        observations={AGENTS[0]: sender, AGENTS[1]: receiver},
+        actions=actions,
+        rewards=pick(batch.rewards),
+        dones=pick(batch.dones),
+        terminated=pick(batch.terminated),
+        mask=pick(batch.mask),
+        extras={name: pick(value) for name, value in batch.extras.items()},
+        lengths=final,
+        indices=None,
+    )
+
+
 class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
     """Adds DIAL's replay of delivered episodes, its update and its discretised hints.
 
@@ -55,6 +105,11 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
     :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
         small message move the receiver's input further, so a goal-dependent message forms from
         messages near 0).
+    :param mirror_exits: DIAL also learns from each replayed episode that ended with the receiver
+        stepping from the junction into an exit, relabelled through the simulator with the other
+        goal and the other exit (:func:`mirrored_exits`): the same reward, the sender's message
+        recomputed for the other goal. It shows the receiver the exit it has not tried after the
+        other message, and doubles the contrast between the goals' messages.
     """
 
     def __init__(
@@ -65,6 +120,7 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
         dial_batch_size: int = 32,
         dru_sigma: float = 0.5,
         message_scale: float = 5.0,
+        mirror_exits: bool = False,
         **kwargs: Any,
     ):
         if dial_buffer_size <= 0 or dial_batch_size <= 0:
@@ -76,6 +132,7 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
         self.dial_batch_size = dial_batch_size
         self.dru_sigma = float(dru_sigma)
         self.message_scale = float(message_scale)
+        self.mirror_exits = bool(mirror_exits)
         super().__init__(policy, env, **kwargs)
 
     @property
@@ -125,10 +182,19 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
             return {}
         batch = self.dial_replay_buffer.sample(self.dial_batch_size, self._rng)
         losses = self._td_losses(batch, self._dial_unroll(batch), self.dial_replay_buffer)
-        return {f"dial_{name}": loss for name, loss in losses.items()}
+        losses = {f"dial_{name}": loss for name, loss in losses.items()}
+        return {**losses, **self._mirror_losses(batch)} if self.mirror_exits else losses
 
     def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         return {**super()._losses(batch, online), **self._dial_losses()}
+
+    def _mirror_losses(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
+        """The receiver's TD loss on the mirrored exits of ``batch`` (through the live messages)."""
+        mirrored = mirrored_exits(self.maze, batch)
+        if mirrored is None:
+            return {}
+        loss = self._td_losses(mirrored, self._dial_unroll(mirrored), self.dial_replay_buffer)
+        return {"dial_mirror_receiver_td_loss": loss[f"{AGENTS[1]}_td_loss"]}
 
     def save_replay_buffer(self, path: str | pathlib.Path) -> None:
         """Both replays, DIAL's beside the main one (``replay.pkl`` -> ``replay.dial.pkl``)."""
