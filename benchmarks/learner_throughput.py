@@ -7,7 +7,8 @@ Each learner runs with its defaults through its warm-up (IQL/OBL/CTDL: 1000 rand
 over its wall time, so rollout, updates and logging all count. Runs: IQL on SPBMaze at n_envs 1
 and 8; sb3-contrib ``RecurrentPPO("MultiInputLstmPolicy")`` on the same env (PBMaze's
 ``MultiDiscrete([7, 7])`` joint action and Dict observation need no wrapper); SB3
-``DQN("MlpPolicy")`` on CartPole-v1 as the reference; OBL, CTDL, QMIX, MAA2C and SI at n_envs 8. The learners
+``DQN("MlpPolicy")`` on CartPole-v1 as the reference; OBL, CTDL, QMIX, MAA2C, SI and CTDUL (in each stage) at
+n_envs 8. The learners
 are run ``--repeats`` times, in rounds (every learner once per round), and the medians are
 reported, with the median of the per-round ratios for the targets: the machine is shared, and a
 round sees one load. The projected wall time of 12 000 SPBMaze episodes uses the mean training
@@ -40,7 +41,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 
 import sb3_ctd
-from sb3_ctd import CTDL, IQL, MAA2C, OBL, QMIX, SI
+from sb3_ctd import CTDL, CTDUL, IQL, MAA2C, OBL, QMIX, SI
 from sb3_ctd.registry import make_env
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -117,6 +118,16 @@ def main(argv: list[str] | None = None) -> None:
         ("QMIX, SPBMaze, n_envs 8", lambda: QMIX("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
         ("MAA2C, SPBMaze, n_envs 8", lambda: MAA2C("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
         ("SI, SPBMaze, n_envs 8", lambda: SI("MlpLstmPolicy", spbmaze(8), seed=0), warmup),
+        (
+            "CTDUL discovery, n_envs 8",
+            lambda: CTDUL("MlpLstmPolicy", spbmaze(8), seed=0, n_discovery_episodes=10**6),
+            warmup,
+        ),
+        (  # switched after the first finished episode: IQL + DIAL updates
+            "CTDUL utilization, n_envs 8",
+            lambda: CTDUL("MlpLstmPolicy", spbmaze(8), seed=0, switch="fixed", n_discovery_episodes=1),
+            warmup,
+        ),
     ]
     print(f"timing {len(runs)} learners for {args.seconds:g} s each, {args.repeats} rounds", flush=True)
     rounds = [

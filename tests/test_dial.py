@@ -125,16 +125,22 @@ def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_p
 
 
 def test_ctdul_targets_and_rewards_change_with_the_stage():
-    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.5, **TINY)
+    model = CTDUL(
+        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.5, **TINY
+    )
     model.learning_starts = 10**6
     model.learn(400)
-    batch = model.replay_buffer.sample(8, model._rng)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    assert batch.extras["message_delivered"].any()  # random play from the booths delivers
     discovery = model._rewards(batch)
     th.testing.assert_close(discovery, batch.rewards + 2.0 * batch.extras["mi"])
     assert model._target_outputs(batch, 0).shape == batch.rewards.shape  # OBL's bootstrap per step
     model.start_utilization()
     delivered = batch.extras["message_delivered"] & batch.mask
     th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered))
+    model.early_delivery = True
+    left = 1 - th.arange(batch.rewards.shape[1]) / 20
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left)
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
 
 

@@ -58,6 +58,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param delivery_bonus: a team reward after the switch on the first delivered message of each
         episode (once: it pays both agents for meeting while a protocol forms, but not for
         staying on the booths after the message).
+    :param early_delivery: the delivery bonus shrinks linearly with the step of the delivery, to 0
+        at the episode limit: a message is worth the time left to use it, so the sender is paid
+        to deliver early rather than merely to deliver.
     :param exploration_initial_eps: epsilon at the switch (discovery plays OBL's Boltzmann policy).
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step after the switch.
@@ -85,6 +88,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         iql_n_steps: int = 20,
         utilization_beta: float = 0.0,
         delivery_bonus: float = 0.5,
+        early_delivery: bool = False,
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 2e-6,
@@ -120,6 +124,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.iql_n_steps = iql_n_steps
         self.utilization_beta = float(utilization_beta)
         self.delivery_bonus = float(delivery_bonus)
+        self.early_delivery = bool(early_delivery)
         self.stage = DISCOVERY
         self.switch_episode: int | None = None
         self._switch_timestep = 0
@@ -215,11 +220,11 @@ class CTDUL(DIALAlgorithm, CTDL):
         if self.stage == DISCOVERY:
             return super()._rewards(batch)
         delivered = batch.extras["message_delivered"] & batch.mask
-        return (
-            batch.rewards
-            + self.utilization_beta * batch.extras["mi"]
-            + self.delivery_bonus * first_deliveries(delivered)
-        )
+        bonus = self.delivery_bonus * first_deliveries(delivered)
+        if self.early_delivery:
+            steps = th.arange(bonus.shape[1], device=bonus.device, dtype=bonus.dtype)
+            bonus = bonus * (1.0 - steps / self.maze_config.episode_limit)
+        return batch.rewards + self.utilization_beta * batch.extras["mi"] + bonus
 
     def _mi_losses(self, batch: EpisodeBatch, sender: CNetOutput) -> dict[str, th.Tensor]:
         return super()._mi_losses(batch, sender) if self.stage == DISCOVERY else {}
