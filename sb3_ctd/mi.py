@@ -36,12 +36,12 @@ def mutual_information_torch(token_probs: torch.Tensor, policy: torch.Tensor) ->
 
 def mutual_information(token_probs: np.ndarray, policy: np.ndarray | None = None) -> np.ndarray:
     """I(A; O) in bits (numpy); ``policy`` defaults to uniform over the 7 actions (the MI reward)."""
-    token_probs = torch.as_tensor(np.asarray(token_probs, dtype=np.float64))
+    token_probs_t = torch.as_tensor(np.asarray(token_probs, dtype=np.float64))
     if policy is None:
-        policy_t = torch.full(token_probs.shape[:-1], 1.0 / N_ACTIONS, dtype=torch.float64)
+        policy_t = torch.full(token_probs_t.shape[:-1], 1.0 / N_ACTIONS, dtype=torch.float64)
     else:
         policy_t = torch.as_tensor(np.asarray(policy, dtype=np.float64))
-    mi = mutual_information_torch(token_probs, policy_t).numpy()
+    mi = mutual_information_torch(token_probs_t, policy_t).numpy()
     return np.where(mi < 1e-12, 0.0, mi)  # rounding leaves ~1e-16 where no action can inform
 
 

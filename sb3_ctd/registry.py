@@ -25,7 +25,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.common.base import _saved_algorithm, read_saved_data
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, _saved_algorithm, read_saved_data
 from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.ctdul import CTDUL
@@ -52,7 +52,7 @@ class AlgorithmSpec:
     :param policy: the policy name passed to ``cls``.
     """
 
-    cls: type[BaseAlgorithm]
+    cls: type[RecurrentMultiAgentAlgorithm]
     label: str
     kwargs: Mapping[str, Any] = field(default_factory=dict)
     env_overrides: Mapping[str, Any] = field(default_factory=dict)
@@ -156,7 +156,7 @@ def label(name: str) -> str:
     return get_algorithm(name).label
 
 
-def algorithm_class(class_name: str) -> type[BaseAlgorithm]:
+def algorithm_class(class_name: str) -> type[RecurrentMultiAgentAlgorithm]:
     """The registered class called ``class_name`` (what a saved model records as ``_algorithm``)."""
     for spec in ALGORITHMS.values():
         if spec.cls.__name__ == class_name:
@@ -209,7 +209,9 @@ def make_env(
         raise ValueError(f"cannot make {env_id} with {kwargs}: {error}") from error
 
 
-def make_model(name: str, env: VecEnv | gym.Env, seed: int | None = None, **overrides: Any) -> BaseAlgorithm:
+def make_model(
+    name: str, env: VecEnv | gym.Env, seed: int | None = None, **overrides: Any
+) -> RecurrentMultiAgentAlgorithm:
     """The registered algorithm ``name`` on ``env``; ``overrides`` replace its hyper-parameters.
 
     The env must carry the algorithm's env overrides (build it with ``make_env(..., algo=name)``):
@@ -270,7 +272,7 @@ def hyperparameters(model: BaseAlgorithm) -> dict[str, Any]:
     return values
 
 
-def load_model(path: str | Path, env: VecEnv | gym.Env | None = None) -> BaseAlgorithm:
+def load_model(path: str | Path, env: VecEnv | gym.Env | None = None) -> RecurrentMultiAgentAlgorithm:
     """Load a saved sb3-ctd model with the class it was saved from (``_algorithm`` in its data).
 
     Raises ``ValueError`` with a one-line reason for a missing, corrupt or foreign file.

@@ -25,7 +25,6 @@ from typing import Any, TextIO
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
 from stable_baselines3.common.logger import (
     CSVOutputFormat,
@@ -36,6 +35,7 @@ from stable_baselines3.common.logger import (
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd import __version__, registry
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.callbacks import (
     CTDEvalCallback,
     EpisodeCallback,
@@ -288,7 +288,7 @@ def _resume_point(settings: TrainSettings, run: dict[str, Any]) -> dict[str, Any
 
 def _learn(
     settings: TrainSettings,
-    model: BaseAlgorithm,
+    model: RecurrentMultiAgentAlgorithm,
     evaluator: CTDEvalCallback,
     done: dict[str, Any],
     log: _Log,
@@ -314,6 +314,7 @@ def _learn(
         per_env = math.ceil((amount - done["episodes"]) / settings.n_envs)
         callbacks.insert(0, StopTrainingOnMaxEpisodes(per_env))
         # an upper bound on the steps: the callback stops first
+        assert model.maze_config is not None  # set up with the model
         total_timesteps = (per_env + 1) * settings.n_envs * model.maze_config.episode_limit
     else:
         total_timesteps = amount - model.num_timesteps
@@ -406,19 +407,22 @@ def _make_env(settings: TrainSettings, n_envs: int, seed: int, algo: str | None)
         raise SettingsError(str(error)) from error
 
 
-def _new_model(settings: TrainSettings, env: VecEnv) -> BaseAlgorithm:
+def _new_model(settings: TrainSettings, env: VecEnv) -> RecurrentMultiAgentAlgorithm:
     try:
         return registry.make_model(settings.algo, env, settings.seed, **settings.hyperparams)
     except ValueError as error:
         raise SettingsError(str(error)) from error
 
 
-def _start_directory(out: Path, model: BaseAlgorithm, run: dict[str, Any], command: str) -> None:
+def _start_directory(
+    out: Path, model: RecurrentMultiAgentAlgorithm, run: dict[str, Any], command: str
+) -> None:
     """Remove the logs of an earlier run in ``out`` and write ``config.json``: how the model was made."""
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("progress.csv", "eval.csv", "progress.log"):
         (out / stale).unlink(missing_ok=True)
     shutil.rmtree(out / "tb", ignore_errors=True)
+    assert model.maze_config is not None  # set up with the model
     config = {
         "command": command,
         "versions": _versions(),
@@ -446,7 +450,7 @@ def _record_budget(out: Path, run: dict[str, Any], command: str) -> None:
     (out / "state.json").unlink(missing_ok=True)
 
 
-def _resume_model(out: Path, env: VecEnv, done: dict[str, Any], seed: int) -> BaseAlgorithm:
+def _resume_model(out: Path, env: VecEnv, done: dict[str, Any], seed: int) -> RecurrentMultiAgentAlgorithm:
     """The checkpointed model with its replay; the logs written after the checkpoint are dropped."""
     checkpoint = out / "checkpoint"
     try:

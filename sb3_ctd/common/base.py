@@ -39,7 +39,7 @@ import sys
 import time
 import zipfile
 from collections import defaultdict, deque
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -52,7 +52,7 @@ from stable_baselines3.common.utils import obs_as_tensor, safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.belief import sample_categorical
-from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
+from sb3_ctd.common.buffers import EpisodeBatch, EpisodeCollector, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.docs import with_inherited_parameters
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
 from sb3_ctd.common.targets import masked_mean, n_step_returns
@@ -158,7 +158,13 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
     policy: MlpLstmPolicy
+    policy_class: type[MlpLstmPolicy]
     replay_buffer: EpisodeReplayBuffer
+    # the spaces SB3 checks in __init__ (and MlpLstmPolicy checks again)
+    observation_space: spaces.Dict
+    action_space: spaces.MultiDiscrete
+    _last_obs: dict[str, np.ndarray] | None
+    _collector: EpisodeCollector | None
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -278,7 +284,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         if self.maze_config is None:
             raise ValueError("no PBMaze config: pass an env")
         self.maze = Maze.from_config(self.maze_config)
-        obs_dims = {a: int(np.prod(self.observation_space[a].shape)) for a in AGENTS}
+        # Space.shape is Optional; the agents' spaces have one
+        obs_dims = {a: int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS}
         self.replay_buffer = EpisodeReplayBuffer(
             self.buffer_size, self.maze_config.episode_limit, obs_dims, self._extra_fields(), self.device
         )
@@ -469,10 +476,13 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self._collector = self.replay_buffer.new_collector(n_envs)
             self._lstm_states = self.policy.initial_state(n_envs)
             self._last_episode_starts = np.ones(n_envs, dtype=bool)
+        # both made with the collector
+        assert self._lstm_states is not None and self._last_episode_starts is not None
         obs = self._last_obs
         state_before = reset_states(self._lstm_states, self._last_episode_starts)
         with th.no_grad():
-            q_values, messages, state_after = self.policy.step(obs_as_tensor(obs, self.device), state_before)
+            obs_tensor = cast(dict[str, th.Tensor], obs_as_tensor(obs, self.device))  # a dict for dict obs
+            q_values, messages, state_after = self.policy.step(obs_tensor, state_before)
         if self.num_timesteps < self.learning_starts:
             actions = self._rng.integers(0, self.action_space.nvec, size=(n_envs, len(AGENTS)))
         else:
@@ -496,7 +506,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self._delivery_window.append(float(delivered))
             self._delivery_exit_window.append(float(delivered and bool(episode["terminated"].any())))
         self._episode_num += len(finished)
-        self._last_obs = new_obs
+        self._last_obs = cast(dict[str, np.ndarray], new_obs)  # Dict observation space
         self._last_episode_starts = dones
         self._lstm_states = state_after
         if len(finished):
@@ -607,6 +617,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         cls: type[SelfAlgorithm],
         path: str | pathlib.Path | io.BufferedIOBase,
         env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
         **kwargs,
     ) -> SelfAlgorithm:
         """SB3's ``load`` with clear errors for a corrupt file or one of another algorithm."""
@@ -614,7 +628,15 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         if saved is not None and saved != cls.__name__:
             raise ValueError(f"{path}: a {saved} model, not a {cls.__name__} model")
         try:
-            model = super().load(path, env=env, **kwargs)
+            model = super().load(
+                path,
+                env=env,
+                device=device,
+                custom_objects=custom_objects,
+                print_system_info=print_system_info,
+                force_reset=force_reset,
+                **kwargs,
+            )
         except (zipfile.BadZipFile, EOFError, KeyError, pickle.UnpicklingError) as error:
             raise ValueError(f"{path}: not a readable sb3-ctd model file ({error})") from error
         except ValueError as error:

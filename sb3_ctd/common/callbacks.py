@@ -12,7 +12,7 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -23,6 +23,9 @@ from tqdm import tqdm
 
 from sb3_ctd.common.evaluation import evaluate, flatten_metrics
 from sb3_ctd.envs.core import ACTION_NAMES, N_ACTIONS
+
+if TYPE_CHECKING:
+    from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 
 
 class EpisodeCallback(BaseCallback):
@@ -106,6 +109,7 @@ class CTDEvalCallback(EpisodeCallback):
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.dump(self.num_timesteps)
         if self.log_path is not None:
+            assert self.model.ep_info_buffer is not None  # made by SB3's _setup_learn
             train_return = safe_mean([ep["r"] for ep in self.model.ep_info_buffer])
             row = {
                 "episodes": self.n_episodes,
@@ -171,6 +175,8 @@ class EpisodeCheckpointCallback(EpisodeCallback):
 
     Episodes still running at a checkpoint are not in it: a resumed run starts them afresh.
     """
+
+    model: RecurrentMultiAgentAlgorithm  # an sb3-ctd algorithm: it saves its episode replay
 
     def __init__(self, save_path: str | os.PathLike, checkpoint_freq: int, verbose: int = 0):
         super().__init__(checkpoint_freq, verbose)

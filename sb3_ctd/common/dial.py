@@ -13,6 +13,7 @@ HINT-DOWN (token +1) if ``m > 0``, else HINT-UP (token -1).
 
 from __future__ import annotations
 
+import io
 import pathlib
 from typing import Any
 
@@ -196,12 +197,12 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
         loss = self._td_losses(mirrored, self._dial_unroll(mirrored), self.dial_replay_buffer)
         return {"dial_mirror_receiver_td_loss": loss[f"{AGENTS[1]}_td_loss"]}
 
-    def save_replay_buffer(self, path: str | pathlib.Path) -> None:
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Both replays, DIAL's beside the main one (``replay.pkl`` -> ``replay.dial.pkl``)."""
         super().save_replay_buffer(path)
         save_to_pkl(_dial_path(path), self.dial_replay_buffer, self.verbose)
 
-    def load_replay_buffer(self, path: str | pathlib.Path) -> None:
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         super().load_replay_buffer(path)
         self.dial_replay_buffer = self._read_replay(_dial_path(path))
 
@@ -210,7 +211,7 @@ class DIALAlgorithm(RecurrentMultiAgentAlgorithm):
         self.dial_replay_buffer.clear_cache()
 
 
-def _dial_path(path: str | pathlib.Path) -> pathlib.Path:
+def _dial_path(path: str | pathlib.Path | io.BufferedIOBase) -> pathlib.Path:
     if not isinstance(path, str | pathlib.Path):
         raise ValueError("DIAL's replays are saved beside each other: give a file path")
     path = pathlib.Path(path)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -137,7 +137,8 @@ def evaluate(
     counts = np.zeros(n_envs, dtype=int)
     if seed is not None:
         vec_env.seed(seed)
-    observation = vec_env.reset()
+    # PBMaze's Dict observations: agent -> (n_envs, obs_dim)
+    observation = cast(dict[str, np.ndarray], vec_env.reset())
     # reset infos live on the innermost VecEnv (VecEnvWrappers keep empty ones of their own)
     innermost = vec_env.unwrapped
     infos = list(innermost.reset_infos)  # describe the states about to be acted in
@@ -164,7 +165,8 @@ def evaluate(
             policy_count[infos[i]["goal"]] += 1
             if sender_messages is not None:
                 message_sum[infos[i]["goal"]] += float(messages[i])
-        observation, rewards, dones, step_infos = vec_env.step(actions)
+        step_observation, rewards, dones, step_infos = vec_env.step(actions)
+        observation = cast(dict[str, np.ndarray], step_observation)
         for i in range(n_envs):
             infos[i] = step_infos[i]
             if counts[i] >= targets[i]:

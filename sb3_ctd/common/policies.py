@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import torch as th
@@ -100,14 +100,15 @@ class CNet(nn.Module):
     def cell(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> tuple[th.Tensor, th.Tensor]:
         """The LSTM's ``(h, c)`` after one step of ``obs`` ``(B, d)`` from ``state``."""
         lstm = self.lstm
-        return th.lstm_cell(
-            obs, state, lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
-        )
+        # nn.Module's __getattr__ is typed Tensor | Module; these are the LSTM's parameters
+        w_ih, w_hh = cast(th.Tensor, lstm.weight_ih_l0), cast(th.Tensor, lstm.weight_hh_l0)
+        b_ih, b_hh = cast(th.Tensor, lstm.bias_ih_l0), cast(th.Tensor, lstm.bias_hh_l0)
+        return th.lstm_cell(obs, state, w_ih, w_hh, b_ih, b_hh)
 
     def _heads(self, features: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
         # the layers' functions called directly: the same maths as calling the modules, without
         # their per-call overhead (a tenth of a rollout step's network time)
-        first, second = self.trunk[0], self.trunk[2]
+        first, second = cast(nn.Linear, self.trunk[0]), cast(nn.Linear, self.trunk[2])
         hidden = F.relu(
             F.linear(F.relu(F.linear(features, first.weight, first.bias)), second.weight, second.bias)
         )
@@ -188,7 +189,7 @@ class MlpLstmPolicy(BasePolicy):
             if optimizer_class is th.optim.Adam
             else self.optimizer_kwargs
         )
-        self.optimizer = self.optimizer_class(
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]  # SB3 types it type[Optimizer]
             self.trainable_parameters(), lr=lr_schedule(1), **optimizer_kwargs
         )
 
@@ -213,10 +214,12 @@ class MlpLstmPolicy(BasePolicy):
                     p_target.copy_(p)
 
     def _make_networks(self) -> nn.ModuleDict:
+        obs_space = cast(spaces.Dict, self.observation_space)  # checked in __init__
         return nn.ModuleDict(
             {
                 agent: CNet(
-                    int(np.prod(self.observation_space[agent].shape)),
+                    # Space.shape is Optional; the agents' (Box) spaces have one
+                    int(np.prod(cast(tuple[int, ...], obs_space[agent].shape))),
                     n,
                     self.lstm_hidden_size,
                     self.hidden_size,
@@ -260,7 +263,7 @@ class MlpLstmPolicy(BasePolicy):
             state = LSTMStates(state.h * keep, state.c * keep)
         q_values, messages, hs, cs = {}, {}, [], []
         for k, agent in enumerate(AGENTS):
-            out = self.q_net[agent].step(obs[agent].float(), (state.h[k], state.c[k]))
+            out = cast(CNet, self.q_net[agent]).step(obs[agent].float(), (state.h[k], state.c[k]))
             q_values[agent], messages[agent] = out.q_values, out.message
             hs.append(out.state[0])
             cs.append(out.state[1])
@@ -273,13 +276,14 @@ class MlpLstmPolicy(BasePolicy):
     # ------------------------------------------------------------------ SB3 API
     def _prepare(
         self,
-        observation: dict[str, np.ndarray],
+        observation: np.ndarray | dict[str, np.ndarray],
         state: tuple[np.ndarray, np.ndarray] | None,
         episode_start: np.ndarray | None,
     ) -> tuple[dict[str, th.Tensor], LSTMStates, th.Tensor, bool]:
         if not isinstance(observation, dict) or set(observation) != set(AGENTS):
             raise ValueError(f"observation must be a dict with keys {AGENTS}")
         obs_tensor, vectorized = self.obs_to_tensor(observation)
+        obs_tensor = cast(dict[str, th.Tensor], obs_tensor)  # a dict observation gives a dict of tensors
         n_envs = obs_tensor[AGENTS[0]].shape[0]
         if state is None:
             lstm_state = self.initial_state(n_envs)
@@ -296,7 +300,7 @@ class MlpLstmPolicy(BasePolicy):
 
     def predict(
         self,
-        observation: dict[str, np.ndarray],
+        observation: np.ndarray | dict[str, np.ndarray],
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,

@@ -222,6 +222,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         delivered = batch.extras["message_delivered"] & batch.mask
         bonus = self.delivery_bonus * first_deliveries(delivered)
         if self.early_delivery:
+            assert self.maze_config is not None  # set up with the model
             steps = th.arange(bonus.shape[1], device=bonus.device, dtype=bonus.dtype)
             bonus = bonus * (1.0 - steps / self.maze_config.episode_limit)
         return batch.rewards + self.utilization_beta * batch.extras["mi"] + bonus

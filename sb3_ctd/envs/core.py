@@ -12,6 +12,7 @@ Cells are indexed row-major in each room: ``sender cell = y * sender_length + x`
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, NamedTuple
@@ -251,7 +252,7 @@ class Maze:
     def receiver_booth(self) -> int:
         return self.receiver_cell(*self.config.receiver_booth)
 
-    def shortest_steps(self, start: int, targets: np.ndarray) -> int:
+    def shortest_steps(self, start: int, targets: Sequence[int] | np.ndarray) -> int:
         """Fewest sender actions from cell ``start`` to any cell in ``targets`` (-1 if unreachable)."""
         reached = np.zeros(self.n_sender_cells, dtype=bool)
         reached[start] = True

@@ -7,7 +7,7 @@ the dynamics, the seeding and the ``info`` keys are the same in both APIs.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -74,7 +74,10 @@ class PBMazeParallelEnv(ParallelEnv[str, np.ndarray, int]):
         self.pad_observations = pad_observations
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
-        self.observation_spaces = {a: self.env.observation_space[a] for a in AGENTS}
+        self.observation_spaces: dict[str, spaces.Box] = {
+            a: cast(spaces.Box, self.env.observation_space[a])
+            for a in AGENTS  # Box per agent
+        }
         #: observation length of both agents (the longer one's) when padding, else None
         self._padded_dim: int | None = None
         if pad_observations:

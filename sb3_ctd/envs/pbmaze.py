@@ -68,6 +68,8 @@ class PBMazeEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
+    observation_space: spaces.Dict
+    action_space: spaces.MultiDiscrete
 
     def __init__(self, config: PBMazeConfig | None = None, render_mode: str | None = None) -> None:
         if config is None:

@@ -14,7 +14,7 @@ import inspect
 import math
 from collections.abc import Callable
 from numbers import Real
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import gymnasium as gym
 import numpy as np
@@ -83,7 +83,7 @@ class SingleAgentView(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.agent = agent
         self.partner_agent = AGENTS[1 - AGENTS.index(agent)]
         self.partner = partner
-        self.observation_space = env.observation_space[agent]
+        self.observation_space = cast(spaces.Dict, env.observation_space)[agent]  # checked above
         self.action_space = spaces.Discrete(N_ACTIONS)
         self._predict = predict
         self._recurrent = predict is not None and "state" in inspect.signature(predict).parameters
@@ -115,9 +115,11 @@ class SingleAgentView(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _partner_action(self, obs: np.ndarray) -> int:
         if self.partner is None:
+            assert self._partner_rng is not None  # drawn by reset(), which step() requires
             return int(self._partner_rng.integers(N_ACTIONS))
-        if self._predict is None:
-            return as_action(self.partner(obs), N_ACTIONS, "partner action")
+        if self._predict is None:  # no .predict(): a callable obs -> action (checked in __init__)
+            partner = cast(Callable[[np.ndarray], Any], self.partner)
+            return as_action(partner(obs), N_ACTIONS, "partner action")
         if self._recurrent:
             action, self._partner_state = self._predict(
                 obs, state=self._partner_state, episode_start=self._episode_start, deterministic=True

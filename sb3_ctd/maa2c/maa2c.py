@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -142,7 +142,8 @@ class MAA2C(GlobalStateAlgorithm):
         )
 
     def _obs_dims(self) -> list[int]:
-        return [int(np.prod(self.observation_space[a].shape)) for a in AGENTS]
+        # Space.shape is Optional; the agents' spaces have one
+        return [int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS]
 
     # ------------------------------------------------------------------ rollout
     def _extra_fields(self) -> dict[str, FieldSpec]:

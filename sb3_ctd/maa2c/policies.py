@@ -61,7 +61,7 @@ class MAA2CPolicy(MlpLstmPolicy):
             if self.optimizer_class is th.optim.Adam
             else self.optimizer_kwargs
         )
-        self.optimizer = self.optimizer_class(
+        self.optimizer = self.optimizer_class(  # type: ignore[call-arg]  # SB3 types it type[Optimizer]
             groups, lr=self.optimizer.param_groups[0]["lr"], **optimizer_kwargs
         )
 

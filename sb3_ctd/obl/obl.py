@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -16,7 +16,7 @@ from sb3_ctd.belief import (
 )
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
-from sb3_ctd.common.policies import AGENTS
+from sb3_ctd.common.policies import AGENTS, CNet
 from sb3_ctd.envs.core import Maze, MazeState
 
 
@@ -64,7 +64,8 @@ class OBL(RecurrentMultiAgentAlgorithm):
     def _extra_fields(self) -> dict[str, FieldSpec]:
         fields = super()._extra_fields()
         for agent in AGENTS:
-            dim = int(np.prod(self.observation_space[agent].shape))
+            # Space.shape is Optional; the agents' spaces have one
+            dim = int(np.prod(cast(tuple[int, ...], self.observation_space[agent].shape)))
             fields[f"fict_obs/{agent}"] = ((2, dim), np.dtype(np.float32))
             fields[f"fict_rewards/{agent}"] = ((2,), np.dtype(np.float32))
             fields[f"fict_dones/{agent}"] = ((2,), np.dtype(bool))
@@ -82,6 +83,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
         if not self._fictitious_targets:
             return {}
         assert self.env is not None
+        assert self.maze_config is not None  # set up with the model
         n_envs = self.env.num_envs
         real = MazeState(*map(np.stack, zip(*self.env.get_attr("maze_state"))))
         mazes = self.env.get_attr("maze") if self.maze_config.reinit_decoys else [self.maze] * n_envs
@@ -105,6 +107,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
     def _advance_belief(self, maze: Maze, real: MazeState, actions: np.ndarray, idx: np.ndarray) -> None:
         """Filter the receiver's belief to t (it was at t-1) and remember the real cells and action."""
         b = self._belief
+        assert b is not None  # made by _pre_step_extras
         alpha = receiver_belief_init(maze, (len(idx),))
         later = real.t > 0
         if later.any():
@@ -126,6 +129,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
         """
         n = len(idx)
         b = self._belief
+        assert b is not None  # made by _pre_step_extras
         for_sender, *_ = fictitious_states_for_sender(
             maze, real, b["sender_prev"][idx], b["sender_action_prev"][idx], self._rng
         )
@@ -150,17 +154,21 @@ class OBL(RecurrentMultiAgentAlgorithm):
             )
         # step 2: network j reads its learner's continuation (k = j, from the real state after o_t)
         # and its partner's (k = 1 - j, from the state after s'_t), stacked into one batch
-        actions = [[None, None], [None, None]]  # [k][j]: agent j's action in learner k's continuation
+        # [k][j]: agent j's action in learner k's continuation (each filled by the loop below)
+        actions = cast(list[list[np.ndarray]], [[None, None], [None, None]])
         for j in range(2):
             obs = np.concatenate([_observation(maze, AGENTS[j], first[k].state) for k in (j, 1 - j)])
-            state = tuple(th.cat([a, p]) for a, p in zip(after[j], partner_state[1 - j]))
+            state = cast(
+                tuple[th.Tensor, th.Tensor],
+                tuple(th.cat([a, p]) for a, p in zip(after[j], partner_state[1 - j])),
+            )
             q, _ = self._agent_step(j, obs, state)
             drawn = self._sample(q)
             actions[j][j], actions[1 - j][j] = drawn[:n], drawn[n:]
         mi = maze.tables.mi_reward
         extras: dict[str, np.ndarray] = {}
         for k, learner in enumerate(AGENTS):
-            second = maze.step(first[k].state, *actions[k], self._rng.random(n))
+            second = maze.step(first[k].state, actions[k][0], actions[k][1], self._rng.random(n))
             extras[f"fict_obs/{learner}"] = np.stack(
                 [_observation(maze, learner, first[k].state), _observation(maze, learner, second.state)],
                 axis=1,
@@ -180,7 +188,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
     ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
         """Agent k's online Q-values and new recurrent state after reading ``obs`` from ``state``."""
         with th.no_grad():
-            out = self.policy.q_net[AGENTS[k]].step(th.as_tensor(obs, device=self.device), state)
+            out = cast(CNet, self.policy.q_net[AGENTS[k]]).step(th.as_tensor(obs, device=self.device), state)
         return out.q_values, out.state
 
     def _sample(self, q_values: th.Tensor) -> np.ndarray:
@@ -192,7 +200,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
         """The bootstrap ``max_a Qhat(a | tau'_{t+2})`` of each step's fictitious continuation, ``(B, T)``:
         the target LSTM run along the real history, then fed the two fictitious observations."""
         agent = AGENTS[agent_index]
-        net = self.policy.q_net_target[agent]
+        net = cast(CNet, self.policy.q_net_target[agent])
         h, c = net.states_along(batch.observations[agent][:, :-1].transpose(0, 1))  # (T, B, H)
         horizon, n = h.shape[:2]
         fict = batch.extras[f"fict_obs/{agent}"].transpose(0, 1).reshape(horizon * n, 2, -1).transpose(0, 1)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
 
 from sb3_ctd.common.base import StepContext, check_non_negative
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
+from sb3_ctd.common.policies import CNet
 from sb3_ctd.common.targets import n_step_returns
 from sb3_ctd.envs.core import ACTION_TOKEN, TOKEN_VALUES
 from sb3_ctd.iql.iql import IQL
@@ -84,10 +85,14 @@ class SI(IQL):
         maze = self.maze
         cells = np.array([maze.receiver_cell(*info["receiver_pos"]) for info in infos])
         variants = maze.receiver_observation(cells[:, None], np.array(TOKEN_VALUES)[None, :])  # (n, 3, d)
-        state = tuple(x[1].repeat_interleave(len(TOKEN_VALUES), dim=0) for x in context.state_after)
+        # the receiver's (h, c), each row once per token
+        state = cast(
+            tuple[th.Tensor, th.Tensor],
+            tuple(x[1].repeat_interleave(len(TOKEN_VALUES), dim=0) for x in context.state_after),
+        )
         with th.no_grad():
             obs = th.as_tensor(variants.reshape(n * len(TOKEN_VALUES), -1), device=self.device)
-            q_receiver = self.policy.q_net["receiver"].step(obs, state).q_values
+            q_receiver = cast(CNet, self.policy.q_net["receiver"]).step(obs, state).q_values
             receiver_probs = self.policy.probabilities(q_receiver).view(n, len(TOKEN_VALUES), -1)
             sender_probs = self.policy.probabilities(context.q_values["sender"])
         delivered = np.array([bool(info["message_delivered"]) for info in infos])
