@@ -13,6 +13,7 @@ import argparse
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -106,7 +107,7 @@ def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:
     """Per label: each seed's metrics at the checkpoints and at the end, and the discovery counts."""
     summary: dict[str, dict] = {}
     for label in dict.fromkeys(job.label for job in jobs):
-        seeds = {}
+        seeds: dict[int, dict[str, Any]] = {}  # checkpoint name -> its metrics (None: not reached)
         for job in (j for j in jobs if j.label == label):
             rows = job.eval_rows()
             if not rows:
@@ -196,7 +197,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     optimal = Maze.from_config(PBMazeConfig.spbmaze()).optimal_steps_to_booth
     x, data = curves(jobs)
     figure = plot(x, data, optimal, args.out / "ctd.png", figure_title(args, TITLE))
-    data = {
+    results = {
         "baseline_episodes": args.baseline_episodes or args.episodes,
         "optimal_steps_to_booth": optimal,
         "summary": summarize(jobs, optimal),
@@ -205,7 +206,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             **{lab: {m: v.tolist() for m, v in d.items()} for lab, d in data.items()},
         },
     }
-    return write_results(args, argv, start, "ctd", figure, data)
+    return write_results(args, argv, start, "ctd", figure, results)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import time
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -107,7 +108,7 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
     the episode from which the seed holds a solved maze."""
     summary: dict[str, dict] = {}
     for label in dict.fromkeys(job.label for job in jobs):
-        seeds = {}
+        seeds: dict[int, dict[str, Any]] = {}
         for job in (j for j in jobs if j.label == label):
             rows = job.eval_rows()
             if not rows:

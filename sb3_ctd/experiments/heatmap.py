@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, cast
 
 import matplotlib
 import numpy as np
@@ -27,7 +28,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sb3_ctd import __version__
-from sb3_ctd.envs.config import PBMazeConfig
+from sb3_ctd.envs.config import Cell, PBMazeConfig
 from sb3_ctd.mi import mi_heatmap
 
 _WALL_COLOUR = "#3c3c3c"
@@ -67,7 +68,7 @@ def _legend_handles(configs) -> list[Rectangle]:
     """One legend entry per kind of cell the panels mark (costly booths and decoys only if drawn)."""
     booths = [b for cfg in configs for b in cfg.booths]
     decoys = any(cfg.decoys and not cfg.reinit_decoys for cfg in configs)
-    entries = [
+    entries: list[tuple[str, dict[str, Any]] | None] = [
         ("sender start", {"ec": _START_COLOUR}),
         ("functional booth", {"ec": _BOOTH_COLOUR}) if any(b.cost == 0 for b in booths) else None,
         ("costly booth", {"ec": _COSTLY_COLOUR}) if any(b.cost > 0 for b in booths) else None,
@@ -122,7 +123,8 @@ def plot_heatmaps(
         _outline(ax, cfg.sender_start, _START_COLOUR)
         for booth in cfg.booths:
             _outline(ax, booth.position, _COSTLY_COLOUR if booth.cost > 0 else _BOOTH_COLOUR)
-        for decoy in () if cfg.reinit_decoys else cfg.decoys:
+        # without reinit_decoys the decoys are cells (PBMazeConfig checks it)
+        for decoy in () if cfg.reinit_decoys else cast(tuple[Cell, ...], cfg.decoys):
             _outline(ax, decoy, _DECOY_COLOUR, linestyle=":")
         ax.set_title(name)
         ax.set_xticks(range(cfg.sender_length))
@@ -136,6 +138,7 @@ def plot_heatmaps(
         ax.grid(which="minor", color="w", lw=1)
         ax.tick_params(which="minor", length=0)
     fig.suptitle(title or "MI reward per sender cell (the largest over the receiver's cells)")
+    assert image is not None  # configs is not empty
     fig.colorbar(image, ax=axes[0].tolist(), label="MI reward (bits)", shrink=0.9, pad=0.02)
     handles = _legend_handles(configs.values())
     fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), frameon=False)

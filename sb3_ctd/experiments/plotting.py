@@ -3,14 +3,18 @@
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+if TYPE_CHECKING:
+    from matplotlib.artist import Artist
 
 #: One colour per algorithm label, stable across figures.
 COLOURS = {
@@ -90,13 +94,13 @@ def plot_bars(
     return top
 
 
-def legend_below(fig: plt.Figure, axes: Sequence[plt.Axes]) -> None:
+def legend_below(fig: plt.Figure, axes: Iterable[plt.Axes]) -> None:
     """One legend for the whole figure, under the panels, where it covers no data.
 
     Entries are gathered from every panel (each label once, in order of appearance). The figure
     must use the constrained layout, which makes room for it.
     """
-    entries: dict[str, object] = {}
+    entries: dict[str, Artist] = {}
     for ax in axes:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             entries.setdefault(label, handle)

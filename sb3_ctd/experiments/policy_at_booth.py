@@ -45,8 +45,8 @@ def shortest_path(next_table: np.ndarray, start: int, targets: set[int]) -> list
     if reached is None:
         raise ValueError("no path to the booth")
     actions = []
-    while parents[reached] is not None:
-        reached, action = parents[reached]
+    while (parent := parents[reached]) is not None:
+        reached, action = parent
         actions.append(action)
     return actions[::-1]
 
