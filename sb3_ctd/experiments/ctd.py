@@ -25,6 +25,7 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    eval_curves,
     figure_title,
     job_hyperparams,
     run_jobs,
@@ -88,19 +89,8 @@ def jobs_for(args: argparse.Namespace, algos: Sequence[str], env_id: str = ENV_I
 
 
 def curves(jobs: Sequence[TrainJob]) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
-    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array (each label
-    as long as its shortest seed; labels may have different budgets)."""
-    rows = [job.eval_rows() for job in jobs]
-    if min((len(r) for r in rows), default=0) == 0:
-        raise RuntimeError("no evaluations were written: is --eval-freq larger than --episodes?")
-    longest = max(rows, key=len)
-    x = np.array([row["episodes"] for row in longest])
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for label in dict.fromkeys(job.label for job in jobs):
-        runs = [r for job, r in zip(jobs, rows) if job.label == label]
-        n = min(len(r) for r in runs)
-        out[label] = {m: np.array([[metric(row, m) for row in run[:n]] for run in runs]) for m in METRICS}
-    return x, out
+    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array."""
+    return eval_curves(jobs, METRICS, metric)
 
 
 def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:

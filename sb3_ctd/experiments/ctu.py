@@ -27,6 +27,7 @@ from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
+    eval_curves,
     figure_title,
     job_hyperparams,
     run_jobs,
@@ -136,16 +137,7 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
 
 def curves(jobs: Sequence[TrainJob]) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
     """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array."""
-    rows = [job.eval_rows() for job in jobs]
-    if min((len(r) for r in rows), default=0) == 0:
-        raise RuntimeError("no evaluations were written: is --eval-freq larger than --episodes?")
-    x = np.array([row["episodes"] for row in max(rows, key=len)])
-    out: dict[str, dict[str, np.ndarray]] = {}
-    for label in dict.fromkeys(job.label for job in jobs):
-        runs = [r for job, r in zip(jobs, rows) if job.label == label]
-        n = min(len(r) for r in runs)
-        out[label] = {m: np.array([[row.get(m, np.nan) for row in run[:n]] for run in runs]) for m in METRICS}
-    return x, out
+    return eval_curves(jobs, METRICS)
 
 
 def plot(

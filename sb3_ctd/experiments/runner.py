@@ -14,7 +14,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Collection, Hashable, Sequence
+from collections.abc import Callable, Collection, Hashable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
@@ -64,6 +64,26 @@ class TrainJob(TrainSettings):
         """Training episodes done at the run's last evaluation (0 before the first)."""
         rows = self.eval_rows()
         return int(rows[-1]["episodes"]) if rows else 0
+
+
+def eval_curves(
+    jobs: Sequence[TrainJob],
+    metrics: Iterable[str],
+    value: Callable[[dict[str, float], str], float] = lambda row, name: row.get(name, np.nan),
+) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
+    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array of
+    ``value(row, metric)`` over the runs' ``eval.csv`` (each label as long as its shortest seed;
+    labels may have different budgets)."""
+    rows = [job.eval_rows() for job in jobs]
+    if min((len(r) for r in rows), default=0) == 0:
+        raise RuntimeError("no evaluations were written: is --eval-freq larger than --episodes?")
+    x = np.array([row["episodes"] for row in max(rows, key=len)])
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for label in dict.fromkeys(job.label for job in jobs):
+        runs = [r for job, r in zip(jobs, rows) if job.label == label]
+        n = min(len(r) for r in runs)
+        out[label] = {m: np.array([[value(row, m) for row in run[:n]] for run in runs]) for m in metrics}
+    return x, out
 
 
 def check_jobs(jobs: Sequence[TrainJob], workers: int | None = None) -> None:
