@@ -9,10 +9,10 @@
    ``OUT/ctdul_episode_up.png`` / ``..._down.png``.
 3. Saves a random episode (``OUT/episode.png``) and the paper's MI heat map (``OUT/heatmap/``).
 
-The shipped policy was trained with CTDUL's defaults on seed 0 for 20 000 episodes; to retrain
-it (about an hour on 2 cores) and export its policy::
+The shipped policy was trained with CTDUL's defaults on seed 0 for 10 000 episodes (6 minutes
+on 2 cores beside one other run); to retrain it and export its policy::
 
-    sb3-ctd train ctdul --env SPBMaze-v0 --episodes 20000 --seed 0 --out runs/ctdul/0
+    sb3-ctd train ctdul --env SPBMaze-v0 --episodes 10000 --seed 0 --out runs/ctdul/0
     python -c "from sb3_ctd import CTDUL; model = CTDUL.load('runs/ctdul/0/model.zip'); \\
         model.policy.save('ctdul_spbmaze.zip')"
 """

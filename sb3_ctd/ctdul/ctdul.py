@@ -60,7 +60,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         staying on the booths after the message).
     :param early_delivery: the delivery bonus shrinks linearly with the step of the delivery, to 0
         at the episode limit: a message is worth the time left to use it, so the sender is paid
-        to deliver early rather than merely to deliver.
+        to deliver early rather than merely to deliver. Chosen on SPBMaze seeds 0-3 at 10 000
+        episodes: 2 of 4 seeds solved with it, 1 of 4 with a flat bonus (``docs/results.md``).
     :param exploration_initial_eps: epsilon at the switch (discovery plays OBL's Boltzmann policy).
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step after the switch.
@@ -88,7 +89,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         iql_n_steps: int = 20,
         utilization_beta: float = 0.0,
         delivery_bonus: float = 0.5,
-        early_delivery: bool = False,
+        early_delivery: bool = True,
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 2e-6,
