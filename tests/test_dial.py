@@ -126,7 +126,7 @@ def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_p
 
 def test_ctdul_targets_and_rewards_change_with_the_stage():
     model = CTDUL(
-        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.5, **TINY
+        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, early_delivery=False, **TINY
     )
     model.learning_starts = 10**6
     model.learn(400)
