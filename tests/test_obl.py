@@ -32,7 +32,7 @@ def _episodes(model):
 
 
 def test_sender_fictitious_observations_are_its_real_ones(rollout_model):
-    """The sender's observations never depend on the receiver: o'_{t+1} = o_{t+1} (DESIGN.md 4)."""
+    """The sender's observations never depend on the receiver: o'_{t+1} = o_{t+1} (docs/design.md, OBL)."""
     batch = _episodes(rollout_model)
     fict = batch.extras["fict_obs/sender"][:, :, 0]
     real_next = batch.observations["sender"][:, 1:]

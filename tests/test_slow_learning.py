@@ -1,7 +1,7 @@
 """Learning checks that take minutes: ``pytest -m slow -s`` (``-s`` prints the curves).
 
 IQL on SPBMaze, 3 seeds x 5 000 episodes (n_envs 8): the greedy receiver learns to leave by an
-exit, and the return settles at random guessing, 0.25, as the paper's baselines do (issue 3).
+exit, and the return settles at random guessing, 0.25, as the paper's baselines do.
 """
 
 from __future__ import annotations
