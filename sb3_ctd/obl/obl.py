@@ -204,8 +204,9 @@ class OBL(RecurrentMultiAgentAlgorithm):
         h, c = net.states_along(batch.observations[agent][:, :-1].transpose(0, 1))  # (T, B, H)
         horizon, n = h.shape[:2]
         fict = batch.extras[f"fict_obs/{agent}"].transpose(0, 1).reshape(horizon * n, 2, -1).transpose(0, 1)
-        out = net(fict, (h.reshape(1, horizon * n, -1), c.reshape(1, horizon * n, -1)))
-        return out.q_values[1].max(-1).values.reshape(horizon, n).transpose(0, 1)
+        features, state = net.lstm(fict, (h.reshape(1, horizon * n, -1), c.reshape(1, horizon * n, -1)))
+        q_values = net._heads(features[1], state).q_values  # only tau'_{t+2} is bootstrapped on
+        return q_values.max(-1).values.reshape(horizon, n).transpose(0, 1)
 
     def _fictitious_rewards(self, batch: EpisodeBatch, agent: str) -> th.Tensor:
         """The rewards ``(r'_t, r'_{t+1})`` of ``agent``'s fictitious continuation, ``(B, T, 2)``."""
