@@ -70,6 +70,51 @@ def test_epsilon_greedy_actions_follow_the_rate():
     assert np.mean(model._select_actions(q) != greedy) == pytest.approx(6 / 7, abs=0.02)
 
 
+def test_temporally_extended_exploration_holds_each_random_action_for_zeta_steps():
+    """With ``exploration_repeat=mu`` an exploratory action is held for n ~ Zeta(mu) steps: runs of
+    one repeated action have the Zeta distribution's mean, plain epsilon's runs do not."""
+    mu, n_envs, n_steps = 3.0, 2000, 60
+    model = IQL("MlpLstmPolicy", spbmaze(), seed=0, exploration_repeat=mu)
+    model.num_timesteps = 0  # epsilon 1: every step explores
+    q = {a: th.zeros(n_envs, 7) for a in AGENTS}
+    model._last_episode_starts = np.zeros(n_envs, dtype=bool)
+    model._last_episode_starts[0] = True
+    actions = np.stack([model._select_actions(q) for _ in range(n_steps)])  # (T, envs, agents)
+    # the first hold of each env and agent: its length is the first draw, or longer when the next
+    # uniform action happens to repeat it (P = 1/7 per new draw)
+    first_run = (np.cumprod(actions == actions[:1], axis=0)).sum(0).ravel()
+    zeta_mean = sum(n ** (1 - mu) for n in range(1, 10_000)) / sum(n ** (-mu) for n in range(1, 10_000))
+    expected = zeta_mean * 7 / 6  # the Zeta draw, extended by chance repeats of the next hold
+    assert first_run.mean() == pytest.approx(expected, rel=0.06)
+    plain = IQL("MlpLstmPolicy", spbmaze(), seed=0)
+    plain.num_timesteps = 0
+    plain_actions = np.stack([plain._select_actions(q) for _ in range(n_steps)])
+    assert (np.cumprod(plain_actions == plain_actions[:1], axis=0)).sum(0).mean() == pytest.approx(
+        7 / 6, rel=0.1
+    )
+
+
+def test_a_held_exploratory_action_ends_with_its_episode():
+    model = IQL("MlpLstmPolicy", spbmaze(), seed=0, exploration_repeat=1.01, exploration_final_eps=0.5)
+    model.num_timesteps = 10**7  # epsilon 0.5
+    q = {a: th.tensor([[0.0, 0, 0, 0, 0, 0, 9]]) for a in AGENTS}  # greedy: action 6
+    model._last_episode_starts = np.array([False])
+    model._held_steps = np.array([[5, 0]])
+    model._held_actions = np.array([[2, 0]])
+    assert model._select_actions(q)[0, 0] == 2  # held
+    model._last_episode_starts = np.array([True])
+    model._rng = np.random.default_rng(1)
+    model.exploration_final_eps = 0.0  # no new holds: the new episode plays greedily
+    model.exploration_initial_eps = 1e-12
+    assert model._select_actions(q)[0].tolist() == [6, 6]
+
+
+@pytest.mark.parametrize("mu", [1.0, 0.5, -2])
+def test_exploration_repeat_must_be_a_zeta_exponent_above_one(mu):
+    with pytest.raises(ValueError, match="exploration_repeat"):
+        IQL("MlpLstmPolicy", spbmaze(), exploration_repeat=mu)
+
+
 def test_obl_behaviour_is_pure_boltzmann_by_default_with_no_exploration_draws():
     """Without epsilon the behaviour draws exactly what pi_1 draws (the CTD results stay reproducible)."""
     model = OBL("MlpLstmPolicy", spbmaze(), seed=0)

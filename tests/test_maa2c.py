@@ -235,6 +235,7 @@ def test_save_load_in_a_fresh_process_predicts_the_same(tmp_path):
         ({"ent_coef": -0.1}, "ent_coef"),
         ({"buffer_size": 1000}, "buffer_size"),
         ({"train_freq": 4}, "train_freq"),
+        ({"exploration_repeat": 2.0}, "exploration_repeat"),
         ({"policy_kwargs": {"critic_hidden_size": 0}}, "critic_hidden_size"),
         ({"n_steps": 0}, "n_steps"),
     ],

@@ -144,6 +144,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         :meth:`_exploit_actions`. 0 (the default) keeps the behaviour policy pure.
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step.
+    :param exploration_repeat: None (the default): each exploratory action lasts one step. A number
+        ``mu > 1``: temporally-extended epsilon-greedy (Dabney et al., 2021): an exploratory action
+        is held for ``n ~ Zeta(mu)`` steps (``P(n) ~ n^-mu``; the paper's ``mu = 2``), so
+        exploration also walks several cells in one direction, which single-step epsilon almost
+        never does (three steps one way at epsilon 0.3 over 7 actions: about 1 in 10^4).
     :param max_grad_norm: gradient clipping of all trained parameters together.
     :param n_threads: torch intra-op threads while :meth:`learn` runs (restored afterwards). These
         networks are small: on a CPU one thread is several times faster than torch's default of one
@@ -187,6 +192,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         exploration_initial_eps: float = 0.0,
         exploration_final_eps: float = 0.0,
         exploration_decay: float = 0.0,
+        exploration_repeat: float | None = None,
         max_grad_norm: float = 10.0,
         n_threads: int | None = 1,
         stats_window_size: int = 100,
@@ -229,6 +235,10 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             exploration_final_eps=exploration_final_eps,
         )
         check_non_negative(exploration_decay=exploration_decay, max_grad_norm=max_grad_norm)
+        if exploration_repeat is not None and not exploration_repeat > 1:
+            raise ValueError(
+                f"exploration_repeat must be None or a Zeta exponent > 1, got {exploration_repeat!r}"
+            )
         if n_threads is not None and (
             isinstance(n_threads, bool) or not isinstance(n_threads, int) or n_threads < 1
         ):
@@ -246,6 +256,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
         self.exploration_decay = exploration_decay
+        self.exploration_repeat = exploration_repeat
         self.max_grad_norm = max_grad_norm
         self.n_threads = n_threads
         self.maze_config: PBMazeConfig | None = None
@@ -294,6 +305,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.policy = self.policy.to(self.device)
         self._collector = None
         self._lstm_states: LSTMStates | None = None
+        # temporally-extended exploration: the held action and its steps left, per env and agent
+        self._held_actions: np.ndarray | None = None
+        self._held_steps: np.ndarray | None = None
         self._delivery_window: deque[float] = deque(maxlen=self._stats_window_size)
         self._delivery_exit_window: deque[float] = deque(maxlen=self._stats_window_size)
 
@@ -344,14 +358,28 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Behaviour policy: :meth:`_exploit_actions`, each agent's action replaced by a uniform one
-        with probability :attr:`exploration_rate` (no draws at all when it is 0)."""
+        with probability :attr:`exploration_rate` (no draws at all when it is 0), held for a Zeta
+        number of steps with :attr:`exploration_repeat` (a held action ends with its episode)."""
         actions = self._exploit_actions(q_values)
         epsilon = self.exploration_rate
         if epsilon == 0.0:
             return actions
         explore = self._rng.random(actions.shape) < epsilon
         random_actions = self._rng.integers(0, self.action_space.nvec, size=actions.shape)
-        return np.where(explore, random_actions, actions)
+        if self.exploration_repeat is None:
+            return np.where(explore, random_actions, actions)
+        if self._held_steps is None or self._held_steps.shape != actions.shape:
+            self._held_steps = np.zeros(actions.shape, dtype=np.int64)
+            self._held_actions = np.zeros(actions.shape, dtype=np.int64)
+        assert self._held_actions is not None and self._last_episode_starts is not None
+        self._held_steps[self._last_episode_starts] = 0
+        holding = self._held_steps > 0
+        start = explore & ~holding
+        self._held_actions[start] = random_actions[start]
+        self._held_steps[start] = self._rng.zipf(self.exploration_repeat, size=int(start.sum()))
+        exploring = self._held_steps > 0
+        self._held_steps[exploring] -= 1
+        return np.where(exploring, self._held_actions, actions)
 
     def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
         """The actions the envs are sent for the chosen ``actions`` (here the same)."""

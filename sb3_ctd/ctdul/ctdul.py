@@ -65,6 +65,11 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param exploration_initial_eps: epsilon at the switch (discovery plays OBL's Boltzmann policy).
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step after the switch.
+    :param exploration_repeat: temporally-extended epsilon after the switch: an exploratory action
+        is held for ``n ~ Zeta(exploration_repeat)`` steps (None: one step). A receiver that has
+        learned to wait after one token must walk several cells to find the exit it means; with
+        one-step epsilon one SPBMaze seed of four never did. Chosen on SPBMaze seeds 0-3:
+        4 of 4 solved within 20 000 episodes with 2.0, 3 of 4 without (``docs/results.md``).
     :param beta: MI reward factor during discovery (the paper: 2.0).
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param alpha: entropy factor during discovery (the paper: 0.0).
@@ -93,6 +98,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 2e-6,
+        exploration_repeat: float | None = 2.0,
         **kwargs: Any,
     ):
         if switch not in ("auto", "fixed"):
@@ -136,6 +142,7 @@ class CTDUL(DIALAlgorithm, CTDL):
             exploration_initial_eps=exploration_initial_eps,
             exploration_final_eps=exploration_final_eps,
             exploration_decay=exploration_decay,
+            exploration_repeat=exploration_repeat,
             **kwargs,
         )
 

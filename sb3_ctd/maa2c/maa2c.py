@@ -100,6 +100,11 @@ class MAA2C(GlobalStateAlgorithm):
                 raise ValueError(
                     f"MAA2C is on-policy: {name} is not a parameter (it updates every batch_size episodes)"
                 )
+        if kwargs.get("exploration_repeat") is not None:
+            raise ValueError(
+                "MAA2C does not take exploration_repeat: its importance weights are those of one-step "
+                "epsilon-uniform play"
+            )
         if isinstance(critic_learning_rate, bool) or not isinstance(critic_learning_rate, int | float):
             raise ValueError(f"critic_learning_rate must be a number > 0, got {critic_learning_rate!r}")
         if not critic_learning_rate > 0:
