@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from sb3_ctd import registry
 from sb3_ctd.cli import main
 from sb3_ctd.experiments.ctu import SOLVED_RUN, channel_given_config, solved_from
 
@@ -22,7 +23,14 @@ def test_channel_given_config_starts_both_agents_on_their_booths():
     assert config.sender_start == config.booths[0].position and config.receiver_start == config.receiver_booth
 
 
-@pytest.mark.parametrize("extra", [["--algos", "CTDUL", "IQL"], ["--channel-given", "--algos", "IQL+DIAL"]])
+@pytest.mark.parametrize(
+    "extra",
+    [
+        ["--algos", "CTDUL", "IQL"],
+        ["--algos", "QMIX", "MAA2C", "SI"],
+        ["--channel-given", "--algos", "IQL+DIAL"],
+    ],
+)
 def test_ctu_experiment(tmp_path, extra):
     out = tmp_path / "ctu"
     args = ["experiment", "ctu", *TINY, "--baseline-episodes", "8", "--out", str(out), *extra]
@@ -30,13 +38,13 @@ def test_ctu_experiment(tmp_path, extra):
     assert (out / "ctu.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     result = json.loads((out / "ctu.json").read_text())
     given = "--channel-given" in extra
-    labels = {"IQL+DIAL"} if given else {"CTDUL", "IQL"}
+    labels = {registry.label(registry.canonical_name(a)) for a in extra[extra.index("--algos") + 1 :]}
     assert set(result["summary"]) == labels and result["channel_given"] == given
     for label, entry in result["summary"].items():
         seed = entry["seeds"]["0"]
         assert -0.5 <= seed["final_greedy_return"] <= 1.0
         assert len(result["curves"][label]["mean_return"][0]) >= 1
-    if not given:
+    if "IQL" in labels:
         assert result["summary"]["IQL"]["seeds"]["0"]["episodes"] <= 8 + 2
         assert result["summary"]["CTDUL"]["seeds"]["0"]["episodes"] >= 16 - 4
 

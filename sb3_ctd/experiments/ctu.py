@@ -38,7 +38,7 @@ from sb3_ctd.training import SettingsError
 ENV_ID = "sb3_ctd/SPBMaze-v0"
 GIVEN_ENV_ID = "sb3_ctd/PBMaze-v0"
 #: The curves of each figure (registry names; the figure and the JSON show their labels).
-BASELINES = ("ctdul", "iql", "iql_ir", "obl")
+BASELINES = ("ctdul", "iql", "iql_ir", "obl", "qmix", "maa2c", "si")
 ABLATIONS = ("ctdul", "iql_mi_dial", "obl_dial", "ctdl_iql")
 GIVEN = ("iql", "dial")
 #: These train for --episodes; the others (baselines) for --baseline-episodes.
