@@ -9,11 +9,12 @@
    ``OUT/ctdul_episode_up.png`` / ``..._down.png``.
 3. Saves a random episode (``OUT/episode.png``) and the paper's MI heat map (``OUT/heatmap/``).
 
-The shipped policy was trained with CTDUL's defaults on seed 0 for 10 000 episodes (6 minutes
-on 2 cores beside one other run); to retrain it and export its policy::
+The shipped policy is seed 0 of ``sb3-ctd experiment ctu``: CTDUL's defaults, 20 000 episodes
+(10 minutes on 2 cores beside one other run; greedy return 1.0 from episode 4 800). To retrain it
+and export its policy::
 
-    sb3-ctd train ctdul --env SPBMaze-v0 --episodes 10000 --seed 0 --out runs/ctdul/0
-    python -c "from sb3_ctd import CTDUL; model = CTDUL.load('runs/ctdul/0/model.zip'); \\
+    sb3-ctd experiment ctu --algos CTDUL --seeds 1 --out runs/ctu
+    python -c "from sb3_ctd import CTDUL; model = CTDUL.load('runs/ctu/ctdul/seed_0/model.zip'); \\
         model.policy.save('ctdul_spbmaze.zip')"
 """
 
