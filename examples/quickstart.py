@@ -1,12 +1,16 @@
 """Quick start: cheap talk discovery and utilization on SPBMaze in a few minutes.
 
-    python examples/quickstart.py [--out outputs] [--seed 0] [--discovery-episodes 600]
+    python examples/quickstart.py [--out outputs] [--seed 0] [--episodes 6000]
 
-1. Trains CTDL from scratch for a few hundred episodes and prints its greedy evaluation: the
-   sender finds the phone booth and hints while the receiver waits on its own (discovery).
-2. Replays the CTDUL policy shipped with the package greedily (utilization): the token -> exit
-   table over 100 episodes, and one episode per goal printed as text and saved as
-   ``OUT/ctdul_episode_up.png`` / ``..._down.png``.
+1. Trains CTDUL from scratch (``OUT/ctdul/``: the model, its evaluations, TensorBoard logs) and
+   draws its learning curve, ``OUT/ctdul_curve.png``: CTDL until the sender hints from its booth
+   while the receiver waits on its own (discovery), then IQL + DIAL until they agree on what the
+   hints mean (utilization). With the defaults, seed 0 solves the maze from episode 4 800;
+   running the command again resumes the run, a larger ``--episodes`` continues it.
+2. Evaluates the trained policy greedily (the token -> exit table over 100 episodes) and replays
+   one episode per goal, printed as text and saved as ``OUT/ctdul_episode_up.png`` /
+   ``..._down.png``. A run that has not solved the maze yet (too few ``--episodes``) is reported
+   as such, and the CTDUL policy shipped with the package is replayed instead.
 3. Saves a random episode (``OUT/episode.png``) and the paper's MI heat map (``OUT/heatmap/``).
 
 The shipped policy is seed 0 of ``sb3-ctd experiment ctu``: CTDUL's defaults, 20 000 episodes
@@ -30,15 +34,18 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
-from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd import CTDL, evaluate
+from sb3_ctd import CTDUL, evaluate
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.envs.core import ACTION_NAMES, Maze
 from sb3_ctd.envs.render import legend_entries, render_rgb_array
-from sb3_ctd.experiments import heatmap
+from sb3_ctd.experiments import ctu, heatmap
+from sb3_ctd.experiments.runner import TrainJob
+from sb3_ctd.training import train_run
+
+#: The greedy return from which the trained policy counts as solving the maze.
+SOLVED = 0.95
 
 
 def play_episode(
@@ -77,13 +84,25 @@ def play_episode(
     return frames, captions, maze.maze, total
 
 
-def discover(seed: int, episodes: int) -> dict:
-    """Train CTDL from scratch for ``episodes`` episodes and return its greedy evaluation: within a
-    few hundred episodes the sender walks to its booth and hints while the receiver waits on its."""
-    env = make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=8, seed=seed)
-    model = CTDL("MlpLstmPolicy", env, seed=seed)
-    model.learn(10**7, callback=StopTrainingOnMaxEpisodes(-(-episodes // 8)))
-    return evaluate(model, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=20, seed=seed)
+def train_ctdul(seed: int, episodes: int, out: Path) -> tuple[CTDUL, Path]:
+    """Train (or resume) CTDUL in ``out/ctdul`` as ``sb3-ctd experiment ctu`` trains its seeds,
+    and draw its curve; returns the model and the figure."""
+    job = TrainJob(
+        algo="ctdul",
+        env_id="sb3_ctd/SPBMaze-v0",
+        seed=seed,
+        out=out / "ctdul",
+        episodes=episodes,
+        eval_freq=max(1, min(100, episodes // 5)),
+        progress_freq=500,
+        label="CTDUL",
+    )
+    train_run(job)
+    switch = ctu.switch_episode(job)
+    x, data = ctu.curves([job])
+    title = f"CTDUL on SPBMaze, seed {seed}: greedy evaluations every {job.eval_freq} episodes"
+    figure = ctu.plot(x, data, [switch] if switch is not None else [], title, out / "ctdul_curve.png")
+    return CTDUL.load(job.out / "model.zip", device="cpu"), figure
 
 
 def trained_ctdul() -> MlpLstmPolicy:
@@ -142,26 +161,26 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", type=Path, default=Path("outputs"), help="output directory")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument(
-        "--discovery-episodes", type=int, default=600, help="CTDL's training episodes (0: skip it)"
-    )
+    parser.add_argument("--episodes", type=int, default=6000, help="CTDUL's training episodes")
     args = parser.parse_args(argv)
-    if args.discovery_episodes:
-        print(f"1. CTDL from scratch, {args.discovery_episodes} episodes (cheap talk discovery) ...")
-        metrics = discover(args.seed, args.discovery_episodes)
+    print(f"1. CTDUL from scratch on SPBMaze, {args.episodes} episodes (discovery, then utilization) ...")
+    model, figure = train_ctdul(args.seed, args.episodes, args.out)
+    switch = model.switch_episode
+    print(
+        f"   switched to utilization at episode {switch}" if switch is not None else "   still in discovery"
+    )
+    print(f"wrote {figure}")
+    print("2. The trained policy, greedy:")
+    metrics = evaluate(model, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=100, seed=args.seed)
+    report(metrics)
+    policy: MlpLstmPolicy = model.policy
+    if metrics["mean_return"] < SOLVED:
         print(
-            f"   greedy: steps to the booth {metrics['steps_to_booth']:.1f} (optimal "
-            f"{metrics['optimal_steps_to_booth']}), live-channel fraction "
-            f"{metrics['channel_live_fraction']:.2f}, episodes with a delivered hint "
-            f"{metrics['delivery_fraction']:.2f}, task return {metrics['mean_return']:.2f}"
+            f"   not solved yet (return {metrics['mean_return']:.2f} < {SOLVED}): train longer "
+            "(--episodes); replaying the CTDUL policy shipped with the package instead:"
         )
-    print("2. The shipped CTDUL policy (cheap talk utilization), greedy:")
-    policy = trained_ctdul()
-    metrics = evaluate(policy, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=100, seed=args.seed)
-    print(f"   task return {metrics['mean_return']:.2f} over 100 episodes; last token -> exit taken:")
-    for key, count in metrics["token_exit"].items():
-        token, exit_ = key.split("/")
-        print(f"   token {token}: exit {exit_:<4} {count:3d} episodes")
+        policy = trained_ctdul()
+        report(evaluate(policy, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=100, seed=args.seed))
     for goal in ("up", "down"):
         seed = next(s for s in range(args.seed, args.seed + 100) if _goal(s) == goal)
         frames, captions, maze, total = play_episode(seed, policy, quiet=goal == "down")
@@ -173,6 +192,17 @@ def main(argv: list[str] | None = None) -> None:
     save_frames(frames, captions, maze, args.out / "episode.png")
     print(f"wrote {args.out / 'episode.png'} (a random episode)")
     heatmap.main(["--out", str(args.out / "heatmap")])
+
+
+def report(metrics: dict) -> None:
+    """Print a greedy evaluation's return and its token -> exit table."""
+    print(
+        f"   task return {metrics['mean_return']:.2f} over {metrics['n_episodes']} episodes, hint "
+        f"delivered in {metrics['delivery_fraction']:.2f} of them; last token -> exit taken:"
+    )
+    for key, count in metrics["token_exit"].items():
+        token, exit_ = key.split("/")
+        print(f"   token {token}: exit {exit_:<4} {count:3d} episodes")
 
 
 def _goal(seed: int) -> str:

@@ -66,12 +66,17 @@ def test_runs_as_a_module(tmp_path):
     assert (tmp_path / "mi_heatmap.png").exists() and "wrote" in out.stdout
 
 
-def test_quickstart_example_discovers_replays_ctdul_and_draws_the_heat_map(tmp_path, capsys):
+def test_quickstart_example_trains_ctdul_replays_a_solved_policy_and_draws_the_heat_map(tmp_path, capsys):
+    """16 episodes do not solve the maze: the example says so and replays the shipped policy, which
+    solves it (return 1.00 on 100 greedy episodes, the hint heard in the replayed episodes)."""
     example = runpy.run_path(str(Path(__file__).parents[1] / "examples" / "quickstart.py"))
-    example["main"](["--out", str(tmp_path), "--seed", "1", "--discovery-episodes", "16"])
+    example["main"](["--out", str(tmp_path), "--seed", "1", "--episodes", "16"])
     printed = capsys.readouterr().out
-    assert "steps to the booth" in printed and "task return 1.00 over 100 episodes" in printed
+    assert "still in discovery" in printed and "not solved yet" in printed
+    assert "task return 1.00 over 100 episodes" in printed
     assert "(hint heard)" in printed and "return +1.0" in printed
+    assert (tmp_path / "ctdul" / "model.zip").exists()
+    assert matplotlib.image.imread(tmp_path / "ctdul_curve.png").shape[0] > 200
     for goal in ("up", "down"):
         assert matplotlib.image.imread(tmp_path / f"ctdul_episode_{goal}.png").shape[0] > 200
     frames = matplotlib.image.imread(tmp_path / "episode.png")
