@@ -184,3 +184,14 @@ def test_episode_frames_colour_the_goal_exit_and_the_strip_has_a_legend(tmp_path
     assert "decoy booth (does nothing)" in labels and "costly booth" not in labels  # SPBMaze has none
     mpb = [label for label, *_ in legend_entries(Maze.from_config(PBMazeConfig.mpbmaze()))]
     assert "costly booth" in mpb and "decoy booth (does nothing)" not in mpb
+
+
+def test_every_algorithm_has_its_own_colour():
+    """Curves of different algorithms never share a colour (a missing label would fall back on
+    matplotlib's cycle, whose first colour is IQL's)."""
+    from sb3_ctd import registry
+    from sb3_ctd.experiments.plotting import COLOURS
+
+    labels = [registry.label(name) for name in registry.ALGORITHMS]
+    assert set(labels) <= set(COLOURS)
+    assert len({COLOURS[label] for label in labels}) == len(labels)

@@ -45,7 +45,7 @@ GIVEN = ("iql", "dial")
 FULL_BUDGET = {"dial", *ABLATIONS}
 METRICS = {
     "mean_return": "greedy task return",
-    "train_return_mean": "running training return",
+    "train_return_mean": "running training return (IR included)",
     "delivery_fraction": "greedy delivery fraction",
 }
 RANDOM_GUESS = 0.25
