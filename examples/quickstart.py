@@ -185,7 +185,9 @@ def main(argv: list[str] | None = None) -> None:
         seed = next(s for s in range(args.seed, args.seed + 100) if _goal(s) == goal)
         frames, captions, maze, total = play_episode(seed, policy, quiet=goal == "down")
         path = args.out / f"ctdul_episode_{goal}.png"
-        title = f"CTDUL, goal {goal}: the receiver waits for the hint, then takes the exit it names"
+        heard = any("(hint heard)" in caption for caption in captions)
+        what = "the receiver waits for the hint, then takes the exit it names" if heard else "no hint is sent"
+        title = f"CTDUL, goal {goal}: {what} (return {total:+.1f})"
         save_frames(frames, captions, maze, path, title=title)
         print(f"wrote {path} (return {total:+.1f})")
     frames, captions, maze, _ = play_episode(args.seed, quiet=True)
