@@ -98,11 +98,11 @@ def train_ctdul(seed: int, episodes: int, out: Path) -> tuple[CTDUL, Path]:
         label="CTDUL",
     )
     train_run(job)
-    switch = ctu.switch_episode(job)
+    model = CTDUL.load(job.out / "model.zip", device="cpu")
+    switches = [] if model.switch_episode is None else [model.switch_episode]
     x, data = ctu.curves([job])
     title = f"CTDUL on SPBMaze, seed {seed}: greedy evaluations every {job.eval_freq} episodes"
-    figure = ctu.plot(x, data, [switch] if switch is not None else [], title, out / "ctdul_curve.png")
-    return CTDUL.load(job.out / "model.zip", device="cpu"), figure
+    return model, ctu.plot(x, data, switches, title, out / "ctdul_curve.png")
 
 
 def trained_ctdul() -> MlpLstmPolicy:

@@ -323,7 +323,15 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         super().set_env(env, force_reset=force_reset)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states"]
+        # per-episode state: every learn() starts fresh episodes
+        return [
+            *super()._excluded_save_params(),
+            "maze",
+            "_collector",
+            "_lstm_states",
+            "_held_actions",
+            "_held_steps",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         """The policy and its optimizer's state (Adam's moments), as SB3's DQN saves them: a
