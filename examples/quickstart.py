@@ -17,7 +17,7 @@ The shipped policy is seed 0 of ``sb3-ctd experiment ctu``: CTDUL's defaults, 20
 (10 minutes on 2 cores beside one other run; greedy return 1.0 from episode 4 800). To retrain it
 and export its policy::
 
-    sb3-ctd experiment ctu --algos CTDUL --seeds 1 --out runs/ctu
+    sb3-ctd experiment ctu --algos CTDUL --seeds 1 --episodes 20000 --out runs/ctu
     python -c "from sb3_ctd import CTDUL; model = CTDUL.load('runs/ctu/ctdul/seed_0/model.zip'); \\
         model.policy.save('ctdul_spbmaze.zip')"
 """

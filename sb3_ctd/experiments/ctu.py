@@ -223,12 +223,12 @@ def run(argv: Sequence[str] | None, name: str, names: Sequence[str], parser: arg
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu", 20_000, "outputs/ctu", 5_000)
+    parser = build_parser("sb3-ctd experiment ctu", 12_000, "outputs/ctu", 3_000)
     return run(argv, "ctu", BASELINES, parser)
 
 
 def main_ablation(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu-ablation", 20_000, "outputs/ctu_ablation", None)
+    parser = build_parser("sb3-ctd experiment ctu-ablation", 12_000, "outputs/ctu_ablation", None)
     return run(argv, "ctu_ablation", ABLATIONS, parser)
 
 
