@@ -161,6 +161,28 @@ def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
     assert model._switch_checks == [0.6, 0.2, 0.7, 0.9] and model.switch_episode == 20
 
 
+def test_ctdul_discovery_epsilon_decays_from_the_start_and_gives_way_to_utilizations():
+    model = CTDUL(
+        "MlpLstmPolicy",
+        spbmaze(),
+        seed=0,
+        n_discovery_episodes=20,
+        switch="fixed",
+        discovery_initial_eps=0.4,
+        discovery_final_eps=0.1,
+        discovery_eps_decay=1e-3,
+        **TINY,
+    )
+    assert model.exploration_rate == 0.4
+    model.learn(100)
+    assert model.stage == "discovery"
+    assert model.exploration_rate == pytest.approx(max(0.1, 0.4 - 1e-3 * model.num_timesteps))
+    model.learn(600, reset_num_timesteps=False)
+    assert model.stage == "utilization"
+    steps = model.num_timesteps - model._switch_timestep
+    assert model.exploration_rate == pytest.approx(max(0.05, 0.3 - 2e-6 * steps))
+
+
 @pytest.mark.parametrize(
     "kwargs",
     [
@@ -168,6 +190,8 @@ def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
         {"discovery_targets": "qmix"},
         {"switch_threshold": 1.5},
         {"delivery_bonus": -1},
+        {"discovery_initial_eps": 1.5},
+        {"discovery_eps_decay": -1e-5},
     ],
 )
 def test_bad_ctdul_settings_are_named(kwargs):

@@ -62,7 +62,15 @@ class CTDUL(DIALAlgorithm, CTDL):
         at the episode limit: a message is worth the time left to use it, so the sender is paid
         to deliver early rather than merely to deliver. Chosen on SPBMaze seeds 0-3 at 10 000
         episodes: 2 of 4 seeds solved with it, 1 of 4 with a flat bonus (``docs/results.md``).
-    :param exploration_initial_eps: epsilon at the switch (discovery plays OBL's Boltzmann policy).
+    :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
+        discovery (0, the default: Boltzmann play only, as the paper). Where the booth is a long
+        walk from the sender (a layout of our own: 6 steps, in an alcove), Boltzmann play at
+        temperature 0.1 did not find the live channel in 5 000 episodes, while CTDL with
+        epsilon 0.4 -> 0.05 (held for ``exploration_repeat``) found it in 2 of 2 seeds
+        (``docs/results.md``); not the default, because it was not measured on SPBMaze.
+    :param discovery_final_eps: the floor of epsilon during discovery.
+    :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
+    :param exploration_initial_eps: epsilon at the switch.
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step after the switch.
     :param exploration_repeat: temporally-extended epsilon after the switch: an exploratory action
@@ -95,6 +103,9 @@ class CTDUL(DIALAlgorithm, CTDL):
         utilization_beta: float = 0.0,
         delivery_bonus: float = 0.5,
         early_delivery: bool = True,
+        discovery_initial_eps: float = 0.0,
+        discovery_final_eps: float = 0.0,
+        discovery_eps_decay: float = 0.0,
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 2e-6,
@@ -118,8 +129,16 @@ class CTDUL(DIALAlgorithm, CTDL):
                 or value < (0 if name == "n_discovery_episodes" else 1)
             ):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        check_probability(switch_threshold=switch_threshold)
-        check_non_negative(utilization_beta=utilization_beta, delivery_bonus=delivery_bonus)
+        check_probability(
+            switch_threshold=switch_threshold,
+            discovery_initial_eps=discovery_initial_eps,
+            discovery_final_eps=discovery_final_eps,
+        )
+        check_non_negative(
+            utilization_beta=utilization_beta,
+            delivery_bonus=delivery_bonus,
+            discovery_eps_decay=discovery_eps_decay,
+        )
         self.n_discovery_episodes = n_discovery_episodes
         self.switch = switch
         self.switch_threshold = float(switch_threshold)
@@ -132,6 +151,9 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.utilization_beta = float(utilization_beta)
         self.delivery_bonus = float(delivery_bonus)
         self.early_delivery = bool(early_delivery)
+        self.discovery_initial_eps = float(discovery_initial_eps)
+        self.discovery_final_eps = float(discovery_final_eps)
+        self.discovery_eps_decay = float(discovery_eps_decay)
         self.stage = DISCOVERY
         self.switch_episode: int | None = None
         self._switch_timestep = 0
@@ -199,10 +221,11 @@ class CTDUL(DIALAlgorithm, CTDL):
     # ------------------------------------------------------------------ behaviour
     @property
     def exploration_rate(self) -> float:
-        """0 during discovery (OBL's Boltzmann play); after the switch, epsilon decays from the
-        switch's env step."""
+        """During discovery the discovery epsilon (0 by default: OBL's Boltzmann play only),
+        decaying from the first env step; after the switch, epsilon decays from the switch's."""
         if self.stage == DISCOVERY:
-            return 0.0
+            decayed = self.discovery_initial_eps - self.discovery_eps_decay * self.num_timesteps
+            return max(self.discovery_final_eps, decayed)
         steps = self.num_timesteps - self._switch_timestep
         return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
 
