@@ -65,19 +65,20 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
         discovery (0, the default: Boltzmann play only, as the paper). Where the booth is a long
         walk from the sender (a layout of our own: 6 steps, in an alcove), Boltzmann play at
-        temperature 0.1 did not find the live channel in 5 000 episodes, while CTDL with
-        epsilon 0.4 -> 0.05 (held for ``exploration_repeat``) found it in 2 of 2 seeds
-        (``docs/results.md``); not the default, because it was not measured on SPBMaze.
+        temperature 0.1 held the live channel in neither of 2 seeds within 5 000 episodes, while
+        epsilon 0.4 -> 0.05 (held for ``exploration_repeat``) found and held it in both
+        (``docs/results.md``). Not the default: it was not measured on SPBMaze.
     :param discovery_final_eps: the floor of epsilon during discovery.
     :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
     :param exploration_initial_eps: epsilon at the switch.
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step after the switch.
-    :param exploration_repeat: temporally-extended epsilon after the switch: an exploratory action
-        is held for ``n ~ Zeta(exploration_repeat)`` steps (None: one step). A receiver that has
-        learned to wait after one token must walk several cells to find the exit it means; with
-        one-step epsilon one SPBMaze seed of four never did. Chosen on SPBMaze seeds 0-3:
-        4 of 4 solved within 20 000 episodes with 2.0, 3 of 4 without (``docs/results.md``).
+    :param exploration_repeat: temporally-extended epsilon (after the switch, and in discovery when
+        its epsilon is on): an exploratory action is held for ``n ~ Zeta(exploration_repeat)``
+        steps (None: one step). A receiver that has learned to wait after one token must walk
+        several cells to find the exit it means; with one-step epsilon one SPBMaze seed of four
+        never did. Chosen on SPBMaze seeds 0-3: 4 of 4 solved within 20 000 episodes with 2.0,
+        3 of 4 without (``docs/results.md``).
     :param beta: MI reward factor during discovery (the paper: 2.0).
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param alpha: entropy factor during discovery (the paper: 0.0).
