@@ -161,7 +161,7 @@ def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
     assert model._switch_checks == [0.6, 0.2, 0.7, 0.9] and model.switch_episode == 20
 
 
-def test_ctdul_discovery_epsilon_decays_from_the_start_and_gives_way_to_utilizations():
+def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utilization_epsilon():
     model = CTDUL(
         "MlpLstmPolicy",
         spbmaze(),
@@ -176,7 +176,8 @@ def test_ctdul_discovery_epsilon_decays_from_the_start_and_gives_way_to_utilizat
     assert model.exploration_rate == 0.4
     model.learn(100)
     assert model.stage == "discovery"
-    assert model.exploration_rate == pytest.approx(max(0.1, 0.4 - 1e-3 * model.num_timesteps))
+    steps = model.num_timesteps - model.learning_starts
+    assert model.exploration_rate == pytest.approx(max(0.1, 0.4 - 1e-3 * steps))
     model.learn(600, reset_num_timesteps=False)
     assert model.stage == "utilization"
     steps = model.num_timesteps - model._switch_timestep

@@ -106,6 +106,11 @@ def check_probability(**values: float) -> None:
             raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
 
 
+def linear_epsilon(initial: float, final: float, decay: float, steps: int) -> float:
+    """Epsilon after ``steps`` env steps of a linear decay from ``initial``, floored at ``final``."""
+    return max(final, initial - decay * steps)
+
+
 def check_non_negative(**values: float) -> None:
     """A clear error for a coefficient that must be finite and >= 0."""
     for name, value in values.items():
@@ -357,7 +362,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     def exploration_rate(self) -> float:
         """Epsilon now: linear decay per env step after the random warm-up, down to the floor."""
         steps = max(0, self.num_timesteps - self.learning_starts)
-        return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
+        return linear_epsilon(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_decay, steps
+        )
 
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """The policy the behaviour follows when it does not explore: softmax(Q / temperature)."""

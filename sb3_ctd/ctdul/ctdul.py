@@ -8,7 +8,12 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, check_non_negative, check_probability
+from sb3_ctd.common.base import (
+    RecurrentMultiAgentAlgorithm,
+    check_non_negative,
+    check_probability,
+    linear_epsilon,
+)
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.dial import DIALAlgorithm
 from sb3_ctd.common.evaluation import evaluate
@@ -223,12 +228,16 @@ class CTDUL(DIALAlgorithm, CTDL):
     @property
     def exploration_rate(self) -> float:
         """During discovery the discovery epsilon (0 by default: OBL's Boltzmann play only),
-        decaying from the first env step; after the switch, epsilon decays from the switch's."""
+        decaying after the random warm-up; after the switch, epsilon decays from the switch's."""
         if self.stage == DISCOVERY:
-            decayed = self.discovery_initial_eps - self.discovery_eps_decay * self.num_timesteps
-            return max(self.discovery_final_eps, decayed)
+            steps = max(0, self.num_timesteps - self.learning_starts)
+            return linear_epsilon(
+                self.discovery_initial_eps, self.discovery_final_eps, self.discovery_eps_decay, steps
+            )
         steps = self.num_timesteps - self._switch_timestep
-        return max(self.exploration_final_eps, self.exploration_initial_eps - self.exploration_decay * steps)
+        return linear_epsilon(
+            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_decay, steps
+        )
 
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         if self.stage == DISCOVERY:
