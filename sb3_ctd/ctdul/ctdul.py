@@ -71,8 +71,9 @@ class CTDUL(DIALAlgorithm, CTDL):
         discovery (0, the default: Boltzmann play only, as the paper). Where the booth is a long
         walk from the sender (a layout of our own: 6 steps, in an alcove), Boltzmann play at
         temperature 0.1 held the live channel in neither of 2 seeds within 5 000 episodes, while
-        epsilon 0.4 -> 0.05 (held for ``exploration_repeat``) found and held it in both
-        (``docs/results.md``). Not the default: it was not measured on SPBMaze.
+        epsilon 0.4 -> 0.05 (held for ``exploration_repeat``) found and held it in both.
+        On SPBMaze it solved 4 of 4 seeds as the defaults do (``docs/results.md``); not the
+        default, because on the far-booth layout utilization then failed.
     :param discovery_final_eps: the floor of epsilon during discovery.
     :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
     :param exploration_initial_eps: epsilon at the switch.
