@@ -361,10 +361,17 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     @property
     def exploration_rate(self) -> float:
         """Epsilon now: linear decay per env step after the random warm-up, down to the floor."""
-        steps = max(0, self.num_timesteps - self.learning_starts)
         return linear_epsilon(
-            self.exploration_initial_eps, self.exploration_final_eps, self.exploration_decay, steps
+            self.exploration_initial_eps,
+            self.exploration_final_eps,
+            self.exploration_decay,
+            self._steps_after_warm_up,
         )
+
+    @property
+    def _steps_after_warm_up(self) -> int:
+        """Env steps since the ``learning_starts`` steps of random play ended (0 before)."""
+        return max(0, self.num_timesteps - self.learning_starts)
 
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """The policy the behaviour follows when it does not explore: softmax(Q / temperature)."""

@@ -231,9 +231,11 @@ class CTDUL(DIALAlgorithm, CTDL):
         """During discovery the discovery epsilon (0 by default: OBL's Boltzmann play only),
         decaying after the random warm-up; after the switch, epsilon decays from the switch's."""
         if self.stage == DISCOVERY:
-            steps = max(0, self.num_timesteps - self.learning_starts)
             return linear_epsilon(
-                self.discovery_initial_eps, self.discovery_final_eps, self.discovery_eps_decay, steps
+                self.discovery_initial_eps,
+                self.discovery_final_eps,
+                self.discovery_eps_decay,
+                self._steps_after_warm_up,
             )
         steps = self.num_timesteps - self._switch_timestep
         return linear_epsilon(
