@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from typing import Any
+
+from stable_baselines3.common.type_aliases import Schedule
+
 from sb3_ctd.common.mi_shaping import MIShapingAlgorithm
 from sb3_ctd.obl.obl import OBL
 
@@ -16,7 +20,43 @@ class CTDL(MIShapingAlgorithm, OBL):
     evenly over the two hints, the maximum being log2(3) bits). ``alpha`` adds an entropy bonus.
     The MI reward enters OBL's fictitious rewards too.
 
+    The learning rate and the epsilon are CTDL's own defaults, not the paper's (1e-4, no epsilon):
+    they were chosen on MPBMaze at noise 0.5 (seeds 0-7, 3 000 episodes, the package's replay ratio
+    of one update every 2 episodes), where the MI reward ranks the perfect booth, two steps away,
+    only some 10% above the costly one, one step away. At 1e-4 the values are still short-sighted
+    when the sender commits to a booth (it stays on the booth its untrained route reaches); at 1e-3
+    without epsilon 2 of 4 seeds still stay on the costly booth; with both, every seed leaves the
+    costly booth for the perfect one (``docs/results.md``). On SPBMaze they keep discovery within
+    about 500 episodes.
+
     :param beta: MI reward factor (the paper: 2.0).
     :param kappa: MI loss factor (the paper: 1.0).
     :param alpha: entropy factor (the paper: 0.0).
+    :param learning_rate: Adam's learning rate (the paper: 1e-4).
+    :param exploration_initial_eps: epsilon-uniform play on top of OBL's Boltzmann behaviour at the
+        end of the warm-up (the paper: none; 0.4 is Ape-X's base epsilon).
+    :param exploration_final_eps: the floor of epsilon.
+    :param exploration_decay: epsilon falls by this much per env step after the warm-up (0.4 ->
+        0.05 over 10 000 steps).
+    :param kwargs: OBL's and the base learner's parameters (:class:`~sb3_ctd.obl.OBL`).
     """
+
+    def __init__(
+        self,
+        policy,
+        env,
+        learning_rate: float | Schedule = 1e-3,
+        exploration_initial_eps: float = 0.4,
+        exploration_final_eps: float = 0.05,
+        exploration_decay: float = 3.5e-5,
+        **kwargs: Any,
+    ):
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            exploration_initial_eps=exploration_initial_eps,
+            exploration_final_eps=exploration_final_eps,
+            exploration_decay=exploration_decay,
+            **kwargs,
+        )

@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_ctd.common.base import (
@@ -85,6 +86,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         several cells to find the exit it means; with one-step epsilon one SPBMaze seed of four
         never did. Chosen on SPBMaze seeds 0-3: 4 of 4 solved within 20 000 episodes with 2.0,
         3 of 4 without (``docs/results.md``).
+    :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4: every CTDUL result
+        was measured with it; CTDL's own default of 1e-3 was chosen for CTDL alone).
     :param beta: MI reward factor during discovery (the paper: 2.0).
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param alpha: entropy factor during discovery (the paper: 0.0).
@@ -117,6 +120,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 2e-6,
         exploration_repeat: float | None = 2.0,
+        learning_rate: float | Schedule = 1e-4,
         **kwargs: Any,
     ):
         if switch not in ("auto", "fixed"):
@@ -172,6 +176,7 @@ class CTDUL(DIALAlgorithm, CTDL):
             exploration_final_eps=exploration_final_eps,
             exploration_decay=exploration_decay,
             exploration_repeat=exploration_repeat,
+            learning_rate=learning_rate,
             **kwargs,
         )
 

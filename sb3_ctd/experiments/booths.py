@@ -20,6 +20,10 @@ the Boltzmann behaviour alone, a sender that sits on the costly booth before its
 never walks the path to the perfect booth again (4 of 8 seeds at noise 0.5 stayed there; none
 with epsilon). ``docs/results.md`` has the runs with and without it. 12 000 episodes at this
 ratio would take over an hour per run here, so 1 000 episodes are the default.
+
+All three rewards learn at the paper's learning rate, 1e-4, so that only the reward differs.
+CTDL's own defaults (learning rate 1e-3 and this epsilon, at the package's replay ratio) also
+pick the perfect booth at noise 0.5, in about 1 300-1 800 episodes and a minute a run.
 """
 
 from __future__ import annotations
@@ -45,9 +49,11 @@ from sb3_ctd.experiments.runner import (
 
 ENV_ID = "sb3_ctd/MPBMaze-v0"
 REWARDS = {"task": "obl", "IR": "obl_ir", "MI": "ctdl"}
-#: The paper's replay ratio (one update per env step of a 20-step episode) and epsilon-uniform
-#: exploration on top of OBL's Boltzmann behaviour.
+#: The paper's learning rate and replay ratio (one update per env step of a 20-step episode) and
+#: epsilon-uniform exploration on top of OBL's Boltzmann behaviour, the same for the three rewards
+#: (CTDL's own default learning rate is 1e-3).
 HYPERPARAMS = {
+    "learning_rate": 1e-4,
     "train_freq": 1,
     "gradient_steps": 20,
     "exploration_initial_eps": 0.4,
