@@ -1,9 +1,12 @@
 """Time to result: wall seconds until CTDL is on the live SPBMaze channel in 3 steps.
 
     python benchmarks/time_to_result.py [--seeds 0 1 2 3] [--budget 1500] [--workers 2]
+        [--hyperparams K=V ...] [--compare K=V ...]
 
 Each seed trains ``CTDL("MlpLstmPolicy", make_env("SPBMaze-v0", 8, seed=seed), seed=seed)`` with
-its defaults and evaluates it greedily every 20 finished training episodes
+its defaults (or ``--hyperparams``; ``--compare`` adds a second setting, run in the same pool,
+e.g. the paper's ``learning_rate=1e-4 exploration_initial_eps=0 exploration_final_eps=0``) and
+evaluates it greedily every 20 finished training episodes
 (``sb3_ctd.evaluate(model, env, n_eval_episodes=20)`` on its own env, seeded 0 at every
 evaluation). The seed has **discovered** the channel at the first evaluation with
 ``steps_to_booth == 3`` and ``channel_live_fraction >= 0.8``; the run stops there, or at
@@ -34,13 +37,13 @@ def discovered(metrics: dict) -> bool:
     return metrics["steps_to_booth"] == 3 and metrics["channel_live_fraction"] >= 0.8
 
 
-def run_seed(seed: int, budget: int, update_rounds: int) -> dict:
+def run_seed(seed: int, budget: int, update_rounds: int, hyperparams: dict) -> dict:
     import torch as th
-    from sb3_ctd.experiments.registry import make_env
     from stable_baselines3.common.callbacks import BaseCallback
 
     import sb3_ctd
     from sb3_ctd import CTDL
+    from sb3_ctd.registry import make_env
 
     sys.path.insert(0, str(Path(__file__).parent))
     from update_floor import update_against_floor
@@ -65,7 +68,7 @@ def run_seed(seed: int, budget: int, update_rounds: int) -> dict:
                 return False
             return self.episodes < budget
 
-    model = CTDL("MlpLstmPolicy", make_env("SPBMaze-v0", 8, seed=seed), seed=seed)
+    model = CTDL("MlpLstmPolicy", make_env("SPBMaze-v0", 8, seed=seed), seed=seed, **hyperparams)
     eval_env = make_env("SPBMaze-v0", 1, seed=seed)
     callback = Discovery()
     start = time.perf_counter()
@@ -73,6 +76,7 @@ def run_seed(seed: int, budget: int, update_rounds: int) -> dict:
     wall = time.perf_counter() - start
     cost = update_against_floor(model, update_rounds)
     return {
+        "setting": " ".join(f"{k}={v}" for k, v in hyperparams.items()) or "defaults",
         "seed": seed,
         "episodes": callback.found,
         "budget": budget,
@@ -94,11 +98,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--budget", type=int, default=1500, help="training episodes at most per seed")
     parser.add_argument("--workers", type=int, default=2, help="seeds trained at a time")
     parser.add_argument("--update-rounds", type=int, default=9, help="rounds of the update/floor timing")
+    parser.add_argument("--hyperparams", nargs="*", default=[], metavar="K=V", help="CTDL's arguments")
+    parser.add_argument("--compare", nargs="*", default=None, metavar="K=V", help="a second setting")
     args = parser.parse_args(argv)
+    from sb3_ctd.training import parse_kwargs
+
+    settings = [parse_kwargs(args.hyperparams, "--hyperparams")]
+    if args.compare is not None:
+        settings.append(parse_kwargs(args.compare, "--compare"))
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
-        futures = [pool.submit(run_seed, s, args.budget, args.update_rounds) for s in args.seeds]
+        futures = [
+            pool.submit(run_seed, s, args.budget, args.update_rounds, hp)
+            for hp in settings
+            for s in args.seeds
+        ]
         results = [f.result() for f in futures]
     import sb3_ctd
 
@@ -111,6 +126,7 @@ def main(argv: list[str] | None = None) -> None:
         "1 torch thread each"
     )
     header = (
+        "setting",
         "seed",
         "discovered at ep.",
         "env steps",
@@ -126,17 +142,20 @@ def main(argv: list[str] | None = None) -> None:
     for r in results:
         found = f"{r['episodes']}" if r["episodes"] is not None else f"not by {r['budget']}"
         print(
-            f"| {r['seed']} | {found} | {r['timesteps']:,} | {r['updates']:,} | {r['train_s']:.0f} | "
-            f"{r['wall_s']:.0f} | {r['update_ms']:.1f} | {r['floor_ms']:.1f} | {r['ratio']:.2f}x |"
+            f"| {r['setting']} | {r['seed']} | {found} | {r['timesteps']:,} | {r['updates']:,} | "
+            f"{r['train_s']:.0f} | {r['wall_s']:.0f} | {r['update_ms']:.1f} | {r['floor_ms']:.1f} | {r['ratio']:.2f}x |"
         )
-    done = [r for r in results if r["episodes"] is not None]
-    if done:
-        print(
-            f"\nmedian over the {len(done)} seeds that discovered: "
-            f"{statistics.median(r['wall_s'] for r in done):.0f} s "
-            f"with evaluations, {statistics.median(r['train_s'] for r in done):.0f} s training; "
-            f"update / floor {statistics.median(r['ratio'] for r in results):.2f}x"
-        )
+    for setting in dict.fromkeys(r["setting"] for r in results):
+        mine = [r for r in results if r["setting"] == setting]
+        done = [r for r in mine if r["episodes"] is not None]
+        if done:
+            print(
+                f"\n{setting}: median over the {len(done)} seeds that discovered: "
+                f"{statistics.median(r['episodes'] for r in done):.0f} episodes, "
+                f"{statistics.median(r['wall_s'] for r in done):.0f} s "
+                f"with evaluations, {statistics.median(r['train_s'] for r in done):.0f} s training; "
+                f"update / floor {statistics.median(r['ratio'] for r in mine):.2f}x"
+            )
     print(f"total wall time {time.perf_counter() - start:.0f} s")
 
 

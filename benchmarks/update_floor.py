@@ -78,9 +78,8 @@ def floor_update(seed: int = 0) -> Callable[[], None]:
 
 def trained_model(name: str, steps: int = 3000):
     """IQL or CTDL with its defaults on SPBMaze (8 envs, seed 0), its replay filled by ``steps``."""
-    from sb3_ctd.experiments.registry import make_env
-
     from sb3_ctd import CTDL, IQL
+    from sb3_ctd.registry import make_env
 
     cls = {"IQL": IQL, "CTDL": CTDL}[name]
     model = cls("MlpLstmPolicy", make_env("SPBMaze-v0", 8, seed=0), seed=0)

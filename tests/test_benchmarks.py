@@ -1,0 +1,54 @@
+"""The benchmark scripts run: a tiny run of each, so that an API change cannot leave one broken.
+
+They are not timed here; the figures they print are in ``docs/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).parent.parent / "benchmarks"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_time_to_result_runs_a_seed_and_prints_both_settings(capsys, monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("time_to_result")
+    result = benchmark.run_seed(0, budget=80, update_rounds=1, hyperparams={"learning_rate": 1e-4})
+    assert result["setting"] == "learning_rate=0.0001"
+    assert result["updates"] > 0 and result["timesteps"] > 0
+    assert result["floor_ms"] > 0 and result["update_ms"] > 0
+
+
+def test_update_floor_times_an_update_of_a_trained_model(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("update_floor")
+    cost = benchmark.update_against_floor(benchmark.trained_model("IQL", steps=1200), rounds=1)
+    assert cost["ratio"] == pytest.approx(cost["update_ms"] / cost["floor_ms"], rel=1e-9)
+    assert cost["update_ms"] > 0
+
+
+def test_env_throughput_runs(capsys):
+    load("env_throughput").main(["--steps", "200", "--repeats", "1"])
+    assert "CartPole" in capsys.readouterr().out
+
+
+def test_learner_throughput_measures_a_learner(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("learner_throughput")
+    from sb3_ctd import IQL
+
+    result = benchmark.measure("IQL", lambda: IQL("MlpLstmPolicy", benchmark.spbmaze(2), seed=0), 1100, 0.5)
+    assert result.steps_per_s > 0
