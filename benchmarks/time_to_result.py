@@ -143,7 +143,8 @@ def main(argv: list[str] | None = None) -> None:
         found = f"{r['episodes']}" if r["episodes"] is not None else f"not by {r['budget']}"
         print(
             f"| {r['setting']} | {r['seed']} | {found} | {r['timesteps']:,} | {r['updates']:,} | "
-            f"{r['train_s']:.0f} | {r['wall_s']:.0f} | {r['update_ms']:.1f} | {r['floor_ms']:.1f} | {r['ratio']:.2f}x |"
+            f"{r['train_s']:.0f} | {r['wall_s']:.0f} | {r['update_ms']:.1f} | {r['floor_ms']:.1f} | "
+            f"{r['ratio']:.2f}x |"
         )
     for setting in dict.fromkeys(r["setting"] for r in results):
         mine = [r for r in results if r["setting"] == setting]
