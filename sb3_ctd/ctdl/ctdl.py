@@ -20,14 +20,19 @@ class CTDL(MIShapingAlgorithm, OBL):
     evenly over the two hints, the maximum being log2(3) bits). ``alpha`` adds an entropy bonus.
     The MI reward enters OBL's fictitious rewards too.
 
-    The learning rate and the epsilon are CTDL's own defaults, not the paper's (1e-4, no epsilon):
-    they were chosen on MPBMaze at noise 0.5 (seeds 0-7, 3 000 episodes, the package's replay ratio
+    The learning rate and the epsilon are CTDL's own defaults, not the paper's (1e-4, no epsilon).
+    They were chosen on MPBMaze at noise 0.5 (seeds 0-7, 3 000 episodes, the package's replay ratio
     of one update every 2 episodes), where the MI reward ranks the perfect booth, two steps away,
-    only some 10% above the costly one, one step away. At 1e-4 the values are still short-sighted
-    when the sender commits to a booth (it stays on the booth its untrained route reaches); at 1e-3
-    without epsilon 2 of 4 seeds still stay on the costly booth; with both, every seed leaves the
-    costly booth for the perfect one (``docs/results.md``). On SPBMaze they keep discovery within
-    about 500 episodes.
+    only some 10% above the costly one, one step away, and on SPBMaze's discovery
+    (``docs/results.md``):
+
+    - at 1e-4 the values are still short-sighted when the sender commits to a booth, and it stays
+      on the first one it camps on, with or without epsilon;
+    - at 1e-3 it leaves the costly booth for the perfect one only while it still explores: with
+      no epsilon, or epsilon gone after 10 000 steps, most seeds stay on the costly booth; with
+      epsilon 0.4 decaying over 40 000 steps, every seed moves to the perfect booth;
+    - epsilon then ends at 0: a floor of 0.05 also found the perfect booth, but made the greedy
+      SPBMaze sender leave its booth or take detours in 8-19% of the evaluations after discovery.
 
     :param beta: MI reward factor (the paper: 2.0).
     :param kappa: MI loss factor (the paper: 1.0).
@@ -35,9 +40,9 @@ class CTDL(MIShapingAlgorithm, OBL):
     :param learning_rate: Adam's learning rate (the paper: 1e-4).
     :param exploration_initial_eps: epsilon-uniform play on top of OBL's Boltzmann behaviour at the
         end of the warm-up (the paper: none; 0.4 is Ape-X's base epsilon).
-    :param exploration_final_eps: the floor of epsilon.
-    :param exploration_decay: epsilon falls by this much per env step after the warm-up (0.4 ->
-        0.05 over 10 000 steps).
+    :param exploration_final_eps: the floor of epsilon (0: pure Boltzmann play once it has decayed).
+    :param exploration_decay: epsilon falls by this much per env step after the warm-up (0.4 -> 0
+        over 40 000 steps, about 2 000 MPBMaze episodes).
     :param kwargs: OBL's and the base learner's parameters (:class:`~sb3_ctd.obl.OBL`).
     """
 
@@ -47,8 +52,8 @@ class CTDL(MIShapingAlgorithm, OBL):
         env,
         learning_rate: float | Schedule = 1e-3,
         exploration_initial_eps: float = 0.4,
-        exploration_final_eps: float = 0.05,
-        exploration_decay: float = 3.5e-5,
+        exploration_final_eps: float = 0.0,
+        exploration_decay: float = 1e-5,
         **kwargs: Any,
     ):
         super().__init__(
