@@ -22,8 +22,9 @@ with epsilon). ``docs/results.md`` has the runs with and without it. 12 000 epis
 ratio would take over an hour per run here, so 1 000 episodes are the default.
 
 All three rewards learn at the paper's learning rate, 1e-4, so that only the reward differs.
-CTDL's own defaults (learning rate 1e-3 and this epsilon, at the package's replay ratio) also
-pick the perfect booth at noise 0.5, in about 1 300-1 800 episodes and a minute a run.
+CTDL's own defaults (learning rate 1e-3 and epsilon 0.4 -> 0 over 40 000 steps, at the package's
+replay ratio) also pick the perfect booth at noise 0.5, from episode 900-1 900 of 3 000, in a
+minute or two a run.
 """
 
 from __future__ import annotations
