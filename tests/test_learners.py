@@ -126,6 +126,20 @@ def test_obl_behaviour_is_pure_boltzmann_by_default_with_no_exploration_draws():
     np.testing.assert_array_equal(model._select_actions(q), pure)
 
 
+def test_ctdl_explores_by_default_until_its_epsilon_has_decayed_and_ctdul_keeps_the_papers_rate():
+    """CTDL's own defaults (chosen on MPBMaze) must not leak into CTDUL, whose results were measured
+    at the paper's learning rate with its own discovery epsilon."""
+    from sb3_ctd import CTDUL
+
+    model = CTDL("MlpLstmPolicy", spbmaze(), seed=0)
+    assert model.learning_rate == 1e-3
+    for steps, rate in [(1000, 0.4), (21_000, 0.2), (41_000, 0.0), (10**6, 0.0)]:
+        model.num_timesteps = steps
+        assert model.exploration_rate == pytest.approx(rate)
+    ctdul = CTDUL("MlpLstmPolicy", spbmaze(), seed=0)
+    assert ctdul.learning_rate == 1e-4 and ctdul.discovery_initial_eps == 0.0
+
+
 def test_obl_epsilon_mixes_uniform_play_into_its_boltzmann_behaviour():
     eps = {"exploration_initial_eps": 0.5, "exploration_final_eps": 0.2, "exploration_decay": 1e-4}
     model = OBL("MlpLstmPolicy", spbmaze(), seed=0, temperature=1e-3, **eps)  # pi_1 ~ greedy
