@@ -138,6 +138,39 @@ def test_ctdl_explores_by_default_until_its_epsilon_has_decayed_and_ctdul_keeps_
         assert model.exploration_rate == pytest.approx(rate)
     ctdul = CTDUL("MlpLstmPolicy", spbmaze(), seed=0)
     assert ctdul.learning_rate == 1e-4 and ctdul.discovery_initial_eps == 0.0
+    assert ctdul.current_learning_rate == 1e-4 and ctdul.final_learning_rate is None
+
+
+def test_final_learning_rate_is_a_step_schedule_in_env_steps_that_reaches_adam():
+    model = IQL(
+        "MlpLstmPolicy",
+        spbmaze(),
+        seed=0,
+        learning_starts=20,
+        batch_size=2,
+        learning_rate=1e-3,
+        final_learning_rate=2e-4,
+        learning_rate_steps=100,
+        train_freq=1,
+    )
+    model.learn(100)  # 80 steps after the warm-up: still the first rate
+    assert [group["lr"] for group in model.policy.optimizer.param_groups] == [1e-3]
+    model.learn(100, reset_num_timesteps=False)
+    assert model.current_learning_rate == 2e-4
+    assert [group["lr"] for group in model.policy.optimizer.param_groups] == [2e-4]
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"learning_rate": lambda progress: 1e-3, "final_learning_rate": 1e-4}, "a number as learning_rate"),
+        ({"final_learning_rate": 0.0}, "final_learning_rate must be > 0"),
+        ({"final_learning_rate": 1e-4, "learning_rate_steps": -1}, "learning_rate_steps"),
+    ],
+)
+def test_final_learning_rate_refuses_bad_input(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        IQL("MlpLstmPolicy", spbmaze(), **kwargs)
 
 
 def test_obl_epsilon_mixes_uniform_play_into_its_boltzmann_behaviour():

@@ -130,6 +130,12 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     :param policy: ``"MlpLstmPolicy"`` (the C-Net) or a subclass of :class:`MlpLstmPolicy`.
     :param env: a PBMaze env (``gym.make("sb3_ctd/SPBMaze-v0")``, a wrapper of one, or a VecEnv of them).
     :param learning_rate: Adam's learning rate (the paper: 1e-4), or a schedule of the progress.
+    :param final_learning_rate: None (the default): ``learning_rate`` throughout. A number: a step
+        schedule counted in env steps rather than in the progress of one ``learn`` call, so that it
+        does not depend on the budget: ``learning_rate`` (a number) for ``learning_rate_steps`` env
+        steps after the ``learning_starts`` steps of random play, then this.
+    :param learning_rate_steps: env steps after the warm-up at ``learning_rate`` (with
+        ``final_learning_rate``).
     :param buffer_size: replay capacity in transitions (whole episodes are stored).
     :param learning_starts: uniformly random joint actions for this many env steps first.
     :param batch_size: episodes per gradient update.
@@ -185,6 +191,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         policy: str | type[MlpLstmPolicy],
         env: GymEnv | str | None,
         learning_rate: float | Schedule = 1e-4,
+        final_learning_rate: float | None = None,
+        learning_rate_steps: int = 0,
         buffer_size: int = 10_000,
         learning_starts: int = 1000,
         batch_size: int = 32,
@@ -240,6 +248,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             exploration_final_eps=exploration_final_eps,
         )
         check_non_negative(exploration_decay=exploration_decay, max_grad_norm=max_grad_norm)
+        if final_learning_rate is not None:
+            if callable(learning_rate):
+                raise ValueError("final_learning_rate needs a number as learning_rate, not a schedule")
+            _check_positive(final_learning_rate=final_learning_rate)
+            check_non_negative(learning_rate_steps=learning_rate_steps)
         if exploration_repeat is not None and not exploration_repeat > 1:
             raise ValueError(
                 f"exploration_repeat must be None or a Zeta exponent > 1, got {exploration_repeat!r}"
@@ -248,6 +261,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             isinstance(n_threads, bool) or not isinstance(n_threads, int) or n_threads < 1
         ):
             raise ValueError(f"n_threads must be a positive int or None, got {n_threads!r}")
+        self.final_learning_rate = final_learning_rate
+        self.learning_rate_steps = learning_rate_steps
         self.buffer_size = buffer_size
         self.learning_starts = learning_starts
         self.batch_size = batch_size
@@ -367,6 +382,23 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self.exploration_decay,
             self._steps_after_warm_up,
         )
+
+    @property
+    def current_learning_rate(self) -> float:
+        """Adam's learning rate for the next update (``final_learning_rate``'s step schedule, or
+        SB3's schedule of the progress)."""
+        if self.final_learning_rate is None:
+            return float(self.lr_schedule(self._current_progress_remaining))
+        if self._steps_after_warm_up < self.learning_rate_steps:
+            return float(self.learning_rate)  # type: ignore[arg-type]
+        return self.final_learning_rate
+
+    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
+        learning_rate = self.current_learning_rate
+        self.logger.record("train/learning_rate", learning_rate)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate
 
     @property
     def _steps_after_warm_up(self) -> int:

@@ -37,7 +37,11 @@ class CTDL(MIShapingAlgorithm, OBL):
     :param beta: MI reward factor (the paper: 2.0).
     :param kappa: MI loss factor (the paper: 1.0).
     :param alpha: entropy factor (the paper: 0.0).
-    :param learning_rate: Adam's learning rate (the paper: 1e-4).
+    :param learning_rate: Adam's learning rate while epsilon explores (the paper: 1e-4 throughout).
+    :param final_learning_rate: the learning rate after ``learning_rate_steps`` (the paper's 1e-4;
+        None: ``learning_rate`` throughout).
+    :param learning_rate_steps: env steps after the warm-up at ``learning_rate`` (40 000: as long
+        as epsilon lasts).
     :param exploration_initial_eps: epsilon-uniform play on top of OBL's Boltzmann behaviour at the
         end of the warm-up (the paper: none; 0.4 is Ape-X's base epsilon).
     :param exploration_final_eps: the floor of epsilon (0: pure Boltzmann play once it has decayed).
@@ -51,6 +55,8 @@ class CTDL(MIShapingAlgorithm, OBL):
         policy,
         env,
         learning_rate: float | Schedule = 1e-3,
+        final_learning_rate: float | None = 1e-4,
+        learning_rate_steps: int = 40_000,
         exploration_initial_eps: float = 0.4,
         exploration_final_eps: float = 0.0,
         exploration_decay: float = 1e-5,
@@ -60,6 +66,8 @@ class CTDL(MIShapingAlgorithm, OBL):
             policy,
             env,
             learning_rate=learning_rate,
+            final_learning_rate=final_learning_rate,
+            learning_rate_steps=learning_rate_steps,
             exploration_initial_eps=exploration_initial_eps,
             exploration_final_eps=exploration_final_eps,
             exploration_decay=exploration_decay,

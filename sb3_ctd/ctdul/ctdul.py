@@ -88,6 +88,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         3 of 4 without (``docs/results.md``).
     :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4: every CTDUL result
         was measured with it; CTDL's own default of 1e-3 was chosen for CTDL alone).
+    :param final_learning_rate: None (the default): ``learning_rate`` throughout; a number: the
+        base learner's step schedule (CTDL's default drops to 1e-4 after its exploration).
     :param beta: MI reward factor during discovery (the paper: 2.0).
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param alpha: entropy factor during discovery (the paper: 0.0).
@@ -121,6 +123,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         exploration_decay: float = 2e-6,
         exploration_repeat: float | None = 2.0,
         learning_rate: float | Schedule = 1e-4,
+        final_learning_rate: float | None = None,
         **kwargs: Any,
     ):
         if switch not in ("auto", "fixed"):
@@ -177,6 +180,7 @@ class CTDUL(DIALAlgorithm, CTDL):
             exploration_decay=exploration_decay,
             exploration_repeat=exploration_repeat,
             learning_rate=learning_rate,
+            final_learning_rate=final_learning_rate,
             **kwargs,
         )
 

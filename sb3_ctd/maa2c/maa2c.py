@@ -183,7 +183,7 @@ class MAA2C(GlobalStateAlgorithm):
     # ------------------------------------------------------------------ training
     def _update_learning_rate(self, optimizers) -> None:
         """The actors' (scheduled) and the critic's learning rates, each in its parameter group."""
-        actor_lr = self.lr_schedule(self._current_progress_remaining)
+        actor_lr = self.current_learning_rate
         self.logger.record("train/learning_rate", actor_lr)
         self.logger.record("train/critic_learning_rate", self.critic_learning_rate)
         optimizer = optimizers[0] if isinstance(optimizers, list) else optimizers
