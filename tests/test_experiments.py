@@ -82,7 +82,8 @@ def test_booths_runs_at_the_papers_replay_ratio_with_epsilon_unless_told_otherwi
     from sb3_ctd.experiments.booths import HYPERPARAMS
 
     eps = {"exploration_initial_eps": 0.4, "exploration_final_eps": 0.05, "exploration_decay": 3.5e-5}
-    assert {"train_freq": 1, "gradient_steps": 20, **eps} == HYPERPARAMS
+    # the paper's learning rate for all three rewards (CTDL's own default is 1e-3)
+    assert {"learning_rate": 1e-4, "train_freq": 1, "gradient_steps": 20, **eps} == HYPERPARAMS
     (job,) = _booths_args(["--seeds", "1"])[:1]
     assert job.hyperparams == HYPERPARAMS
     assert "--hyperparams" in job.argv() and "gradient_steps=20" in job.argv()

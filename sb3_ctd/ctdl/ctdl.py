@@ -31,8 +31,10 @@ class CTDL(MIShapingAlgorithm, OBL):
     - at 1e-3 it leaves the costly booth for the perfect one only while it still explores: with
       no epsilon, or epsilon gone after 10 000 steps, most seeds stay on the costly booth; with
       epsilon 0.4 decaying over 40 000 steps, every seed moves to the perfect booth;
-    - epsilon then ends at 0: a floor of 0.05 also found the perfect booth, but made the greedy
-      SPBMaze sender leave its booth or take detours in 8-19% of the evaluations after discovery.
+    - epsilon then ends at 0, and the learning rate drops to the paper's 1e-4 with it: on SPBMaze
+      a floor of 0.05, or 1e-3 kept after epsilon ended, made the greedy sender take detours or
+      leave its booth in up to half the evaluations of a 2 000-episode stretch long after it had
+      discovered the channel, which the paper's settings never did.
 
     :param beta: MI reward factor (the paper: 2.0).
     :param kappa: MI loss factor (the paper: 1.0).
