@@ -761,7 +761,7 @@ def _saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None
     return "non-sb3-ctd"
 
 
-def _check_positive(**values: int) -> None:
+def _check_positive(**values: float) -> None:
     for name, value in values.items():
         if value <= 0:
             raise ValueError(f"{name} must be > 0, got {value}")
