@@ -68,6 +68,6 @@ def test_ctdl_defaults_pick_the_perfect_booth_on_mpbmaze():
         model = CTDL("MlpLstmPolicy", env, seed=seed)
         model.learn(10**8, callback=StopTrainingOnMaxEpisodes(3_000 // N_ENVS))
         final = evaluate(model, make_env("MPBMaze-v0", 4, seed + 100, env_kwargs={"noise": 0.5}), 40)
-        visits = {booth: final[f"booth_visits/{booth}"] for booth in ("perfect", "costly", "noisy")}
+        visits = final["booth_visits"]
         print(f"\nCTDL seed {seed}: greedy steps per episode on each booth {visits}")
         assert visits["perfect"] >= 15 and visits["costly"] == 0, (seed, visits)
