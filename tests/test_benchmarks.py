@@ -23,7 +23,7 @@ def load(name: str):
     return module
 
 
-def test_time_to_result_runs_a_seed_and_prints_both_settings(capsys, monkeypatch):
+def test_time_to_result_runs_a_seed_with_its_setting(monkeypatch):
     monkeypatch.syspath_prepend(str(BENCHMARKS))
     benchmark = load("time_to_result")
     result = benchmark.run_seed(0, budget=80, update_rounds=1, hyperparams={"learning_rate": 1e-4})

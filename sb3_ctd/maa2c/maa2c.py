@@ -6,7 +6,6 @@ from typing import Any, cast
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_ctd.common.base import StepContext, check_non_negative
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
@@ -182,12 +181,10 @@ class MAA2C(GlobalStateAlgorithm):
 
     # ------------------------------------------------------------------ training
     def _update_learning_rate(self, optimizers) -> None:
-        """The actors' (scheduled) and the critic's learning rates, each in its parameter group."""
-        actor_lr = self.current_learning_rate
-        self.logger.record("train/learning_rate", actor_lr)
+        """The actors' (scheduled) learning rate, then the critic's in its own parameter group."""
+        super()._update_learning_rate(optimizers)
         self.logger.record("train/critic_learning_rate", self.critic_learning_rate)
         optimizer = optimizers[0] if isinstance(optimizers, list) else optimizers
-        update_learning_rate(optimizer, actor_lr)
         optimizer.param_groups[1]["lr"] = self.critic_learning_rate
 
     def _returns(self, batch: EpisodeBatch) -> th.Tensor:
