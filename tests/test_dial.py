@@ -144,6 +144,31 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
 
 
+def test_ctdul_pays_the_mi_reward_after_the_switch_to_whom_it_is_told():
+    model = CTDUL(
+        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.0, **TINY
+    )
+    model.learning_starts = 10**6
+    model.learn(400)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    assert (batch.extras["mi"] > 0).any()
+    model.start_utilization()
+    model.utilization_beta = 0.1
+    paid = batch.rewards + 0.1 * batch.extras["mi"]
+    for agent_index in (None, 0, 1):
+        th.testing.assert_close(model._rewards(batch, agent_index), paid)
+    model.utilization_mi_agents = "sender"
+    th.testing.assert_close(model._rewards(batch, 0), paid)
+    th.testing.assert_close(model._rewards(batch, 1), batch.rewards)
+    # and the sender's TD targets see it, the receiver's do not
+    q_online = th.zeros(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
+    target_q = th.zeros(*batch.rewards.shape, 7)
+    sender, receiver = (model._double_q_targets(batch, k, q_online, target_q, 1) for k in (0, 1))
+    th.testing.assert_close(sender - receiver, 0.1 * batch.extras["mi"])
+    with pytest.raises(ValueError, match="utilization_mi_agents"):
+        CTDUL("MlpLstmPolicy", on_booths(), utilization_mi_agents="receiver", **TINY)
+
+
 def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
     model = CTDUL(
         "MlpLstmPolicy",

@@ -15,8 +15,8 @@ Subclasses change the learner through a few hooks rather than by copying the loo
 - :meth:`_exploit_actions` is the policy the behaviour mixes with epsilon-uniform play
   (Boltzmann here, greedy in IQL); :meth:`_env_actions` maps the chosen actions to what the envs
   are sent (DIAL's discretised hints);
-- :meth:`_rewards` is the training reward of each stored step (the MI reward in
-  :class:`~sb3_ctd.common.mi_shaping.MIShapingAlgorithm`);
+- :meth:`_rewards` is the training reward of each stored step, the team's or one agent's (the MI
+  reward in :class:`~sb3_ctd.common.mi_shaping.MIShapingAlgorithm`);
 - :meth:`_target_outputs` is what the target network says of each stored step (cached per
   episode until the next target copy), :meth:`_td_targets` turns it into the TD targets
   (double-Q here, fictitious in OBL);
@@ -439,8 +439,9 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         """The actions the envs are sent for the chosen ``actions`` (here the same)."""
         return actions
 
-    def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
-        """The training reward of each stored step (here the env's)."""
+    def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
+        """The training reward of each stored step, ``(B, T)``: agent ``agent_index``'s, or the
+        team's where None (a mixer's or a central critic's). Here the env's team reward for all."""
         return batch.rewards
 
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
@@ -464,16 +465,17 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         The time limit counts as terminal: the limit is part of the task and the recurrent agents
         can count steps, so bootstrapping past it would value steps that cannot happen.
         """
-        return self._double_q_targets(batch, q_online, target_outputs, self.n_steps)
+        return self._double_q_targets(batch, agent_index, q_online, target_outputs, self.n_steps)
 
     def _double_q_targets(
-        self, batch: EpisodeBatch, q_online: th.Tensor, target_q: th.Tensor, n_steps: int
+        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_q: th.Tensor, n_steps: int
     ) -> th.Tensor:
-        """``n_steps`` double-Q targets of :meth:`_rewards`, bootstrapped on the target Q-values
-        ``target_q`` of ``o_{t+1}`` at the online argmax."""
+        """``n_steps`` double-Q targets of agent ``agent_index``'s :meth:`_rewards`, bootstrapped on
+        the target Q-values ``target_q`` of ``o_{t+1}`` at the online argmax."""
         best = q_online[:, 1:].argmax(-1, keepdim=True)
         next_value = target_q.gather(-1, best).squeeze(-1)
-        return n_step_returns(self._rewards(batch), batch.dones, next_value, self.gamma, n_steps)
+        rewards = self._rewards(batch, agent_index)
+        return n_step_returns(rewards, batch.dones, next_value, self.gamma, n_steps)
 
     def _unroll(self, batch: EpisodeBatch, agent: str, observations: th.Tensor | None = None) -> CNetOutput:
         """Agent ``agent``'s online network over the batch's episodes (batch-first), from a zero

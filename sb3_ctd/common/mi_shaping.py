@@ -67,8 +67,8 @@ class MIShapingAlgorithm(RecurrentMultiAgentAlgorithm):
             "mi_table": np.stack([info["mi_table"] for info in infos]),
         }
 
-    def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
-        return super()._rewards(batch) + self.beta * batch.extras["mi"]
+    def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
+        return super()._rewards(batch, agent_index) + self.beta * batch.extras["mi"]
 
     def _fictitious_rewards(self, batch: EpisodeBatch, agent: str) -> th.Tensor:
         """The MI reward of OBL's fictitious states added to their rewards (OBL-based learners)."""

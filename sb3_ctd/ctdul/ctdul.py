@@ -61,6 +61,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param dial: DIAL's updates and hints after the switch (False: the OBL + MI, then IQL ablation).
     :param iql_n_steps: length of the IQL targets' reward sums (20: Monte-Carlo within an episode).
     :param utilization_beta: the MI reward's weight after the switch (0: the task reward only).
+    :param utilization_mi_agents: who is paid that MI reward: ``"both"`` (the team reward, as in
+        discovery) or ``"sender"`` (the sender alone, so that it keeps coming to its booth while
+        the receiver learns from the task reward and the delivery bonus only).
     :param delivery_bonus: a team reward after the switch on the first delivered message of each
         episode (once: it pays both agents for meeting while a protocol forms, but not for
         staying on the booths after the message).
@@ -113,6 +116,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         dial: bool = True,
         iql_n_steps: int = 20,
         utilization_beta: float = 0.0,
+        utilization_mi_agents: str = "both",
         delivery_bonus: float = 0.5,
         early_delivery: bool = True,
         discovery_initial_eps: float = 0.0,
@@ -130,6 +134,10 @@ class CTDUL(DIALAlgorithm, CTDL):
             raise ValueError(f"switch must be 'auto' or 'fixed', got {switch!r}")
         if discovery_targets not in ("obl", "iql"):
             raise ValueError(f"discovery_targets must be 'obl' or 'iql', got {discovery_targets!r}")
+        if utilization_mi_agents not in ("both", "sender"):
+            raise ValueError(
+                f"utilization_mi_agents must be 'both' or 'sender', got {utilization_mi_agents!r}"
+            )
         for name, value in (
             ("n_discovery_episodes", n_discovery_episodes),
             ("switch_patience", switch_patience),
@@ -163,6 +171,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.dial = bool(dial)
         self.iql_n_steps = iql_n_steps
         self.utilization_beta = float(utilization_beta)
+        self.utilization_mi_agents = utilization_mi_agents
         self.delivery_bonus = float(delivery_bonus)
         self.early_delivery = bool(early_delivery)
         self.discovery_initial_eps = float(discovery_initial_eps)
@@ -267,18 +276,20 @@ class CTDUL(DIALAlgorithm, CTDL):
     ) -> th.Tensor:
         if self._fictitious_targets:
             return super()._td_targets(batch, agent_index, q_online, target_outputs)
-        return self._double_q_targets(batch, q_online, target_outputs, self.iql_n_steps)
+        return self._double_q_targets(batch, agent_index, q_online, target_outputs, self.iql_n_steps)
 
-    def _rewards(self, batch: EpisodeBatch) -> th.Tensor:
+    def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
         if self.stage == DISCOVERY:
-            return super()._rewards(batch)
+            return super()._rewards(batch, agent_index)
         delivered = batch.extras["message_delivered"] & batch.mask
         bonus = self.delivery_bonus * first_deliveries(delivered)
         if self.early_delivery:
             assert self.maze_config is not None  # set up with the model
             steps = th.arange(bonus.shape[1], device=bonus.device, dtype=bonus.dtype)
             bonus = bonus * (1.0 - steps / self.maze_config.episode_limit)
-        return batch.rewards + self.utilization_beta * batch.extras["mi"] + bonus
+        paid_mi = self.utilization_mi_agents == "both" or agent_index == AGENTS.index("sender")
+        mi = self.utilization_beta * batch.extras["mi"] if paid_mi else 0.0
+        return batch.rewards + mi + bonus
 
     def _mi_losses(self, batch: EpisodeBatch, sender: CNetOutput) -> dict[str, th.Tensor]:
         return super()._mi_losses(batch, sender) if self.stage == DISCOVERY else {}
