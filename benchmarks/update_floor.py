@@ -16,7 +16,9 @@ medians and the median of the per-round ratios are reported. One torch thread.
 ``--levers`` also times the LSTM alternatives that were measured for skipping padded steps (one
 padded call, ``pack_padded_sequence``, the padded batch cut into time chunks that drop the
 finished episodes, a Python-loop LSTM with a hand-written backward) and the heads on every row
-against the heads on each episode's own rows, on a batch with the replay's episode lengths.
+against the heads on each episode's own rows, on a batch with the replay's episode lengths, and
+the floor and IQL's update under bfloat16 autocast (oneDNN's AMX / AVX-512 BF16 kernels where the
+CPU has them; not the package's way: the update stays in float32).
 """
 
 from __future__ import annotations
@@ -235,6 +237,27 @@ def lever_runs(lengths: np.ndarray) -> dict[str, Callable[[], None]]:
     }
 
 
+def bf16(run: Callable[[], None]) -> Callable[[], None]:
+    """``run`` under CPU autocast to bfloat16 (matrix products and the LSTM in bf16, Adam in fp32)."""
+
+    def run_bf16() -> None:
+        with th.autocast("cpu", dtype=th.bfloat16):
+            run()
+
+    return run_bf16
+
+
+def bf16_runs(model) -> dict[str, Callable[[], None]]:
+    """The floor and the learner's update, each in float32 and under bfloat16 autocast."""
+    floor, update = floor_update(), lambda: model.train(1, model.batch_size)
+    return {
+        "floor": floor,
+        "floor, bf16 autocast": bf16(floor),
+        "update": update,
+        "update, bf16 autocast": bf16(update),
+    }
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -264,6 +287,13 @@ def main(argv: list[str] | None = None) -> None:
         base = statistics.median(times["LSTM, one padded call (the package)"])
         for name, values in times.items():
             ref = base if name.startswith("LSTM") else statistics.median(times["heads, every padded row"])
+            print(
+                f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / ref:5.2f}x"
+            )
+        times = interleaved(bf16_runs(models["IQL"]), args.rounds)
+        print("\n# IQL's update and the floor under bfloat16 autocast")
+        for name, values in times.items():
+            ref = statistics.median(times[name.split(",")[0]])
             print(
                 f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / ref:5.2f}x"
             )

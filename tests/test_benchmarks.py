@@ -40,6 +40,17 @@ def test_update_floor_times_an_update_of_a_trained_model(monkeypatch):
     assert cost["update_ms"] > 0
 
 
+def test_update_floor_levers_each_run_once(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("update_floor")
+    model = benchmark.trained_model("IQL", steps=1200)
+    runs = {**benchmark.lever_runs(benchmark.replay_lengths(model)), **benchmark.bf16_runs(model)}
+    updates = model._n_updates
+    for run in runs.values():
+        run()
+    assert model._n_updates == updates + 2  # the update, in float32 and under bf16 autocast
+
+
 def test_env_throughput_runs(capsys):
     load("env_throughput").main(["--steps", "200", "--repeats", "1"])
     assert "CartPole" in capsys.readouterr().out

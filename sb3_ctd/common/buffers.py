@@ -183,6 +183,8 @@ class EpisodeReplayBuffer:
         stale = np.unique(batch.indices[cache.version[batch.indices] != version])
         if len(stale):
             values = compute(self.get(stale, horizon=self.max_length))
+            if values.is_floating_point():
+                values = values.float()  # kept in float32 whatever autocast computed them in
             if cache.values is None:
                 cache.values = values.new_zeros((self.capacity, *values.shape[1:]))
             cache.values[th.as_tensor(stale, device=values.device)] = values
