@@ -285,3 +285,39 @@ def test_mirrored_exits_reach_the_senders_message_head():
     assert set(losses) == {"dial_mirror_receiver_td_loss"}
     losses["dial_mirror_receiver_td_loss"].backward()
     assert model.policy.q_net["sender"].message.weight.grad.abs().sum() > 0
+
+
+def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(tmp_path):
+    model = CTDUL(
+        "MlpLstmPolicy",
+        on_booths(),
+        seed=0,
+        n_discovery_episodes=10**6,
+        policy_kwargs={"mi_value_head": True},
+        **TINY,
+    )
+    model.learning_starts = 10**6
+    model.learn(400)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    online = {agent: model._unroll(batch, agent) for agent in ("sender", "receiver")}
+    losses = model._losses(batch, online)
+    # the MI head's target: the discounted MI reward to the episode's end, step by step
+    mi, mask = (2.0 * batch.extras["mi"]).numpy(), batch.mask.numpy()
+    returns = np.zeros_like(mi)
+    for t in reversed(range(mi.shape[1])):
+        later = returns[:, t + 1] if t + 1 < mi.shape[1] else 0.0
+        returns[:, t] = mask[:, t] * (mi[:, t] + model.gamma * later * (~batch.dones[:, t].numpy()))
+    taken = online["receiver"].mi_q_values[:, :-1].gather(-1, batch.actions[..., 1:2]).squeeze(-1)
+    expected = 0.5 * (((taken.detach().numpy() - returns) ** 2) * mask).sum() / mask.sum()
+    assert losses["receiver_mi_value_loss"].item() == pytest.approx(expected, rel=1e-5)
+    assert {"sender_mi_value_loss", "sender_mi_loss"} <= set(losses)
+    model.start_utilization()
+    assert not model.policy.mi_in_q_values
+    assert not any("mi" in name for name in model._losses(batch, online))
+    model.save(tmp_path / "ctdul.zip")
+    assert not CTDUL.load(tmp_path / "ctdul.zip").policy.mi_in_q_values  # the stage's Q-values
+
+
+def test_a_learner_without_the_mi_reward_refuses_mi_value_heads():
+    with pytest.raises(ValueError, match="MI value head"):
+        DIAL("MlpLstmPolicy", on_booths(), policy_kwargs={"mi_value_head": True}, **TINY)

@@ -168,3 +168,28 @@ def test_bad_observations_and_states_are_rejected(policy, env):
         policy.predict(obs, state=(np.zeros((2, 3, 128)), np.zeros((2, 3, 128))))
     with pytest.raises(ValueError, match="Dict observations"):
         MlpLstmPolicy(env.observation_space["sender"], env.action_space, lambda _: 1e-4)
+
+
+def test_mi_value_head_adds_its_part_to_q_until_it_is_dropped(env):
+    th.manual_seed(0)
+    policy = MlpLstmPolicy(env.observation_space, env.action_space, lambda _: 1e-4, mi_value_head=True)
+    assert policy.mi_in_q_values
+    obs = {a: th.rand(6, 3, env.observation_space[a].shape[0]) for a in AGENTS}
+    steps = th.ones(6, 3, dtype=th.bool)
+    steps[4:, 0] = False  # the first episode ends early
+    for agent in AGENTS:
+        net = policy.q_net[agent]
+        with_mi = net(obs[agent], steps=steps)
+        assert with_mi.mi_q_values is not None
+        policy.mi_in_q_values = False
+        task = net(obs[agent], steps=steps)
+        policy.mi_in_q_values = True
+        th.testing.assert_close(with_mi.q_values, task.q_values + with_mi.mi_q_values)
+        assert with_mi.mi_q_values[4:, 0].abs().sum() == 0  # no head output past an episode's end
+        full = net(obs[agent])  # every row: the same values where the episode exists
+        th.testing.assert_close(with_mi.mi_q_values[steps], full.mi_q_values[steps])
+    policy.mi_in_q_values = False
+    assert not any(net.include_mi for nets in (policy.q_net, policy.q_net_target) for net in nets.values())
+    plain = MlpLstmPolicy(env.observation_space, env.action_space, lambda _: 1e-4)
+    plain.mi_in_q_values = True  # no MI heads: nothing to include
+    assert not plain.mi_in_q_values and plain.q_net[AGENTS[0]](obs[AGENTS[0]]).mi_q_values is None

@@ -39,7 +39,7 @@ import sys
 import time
 import zipfile
 from collections import defaultdict, deque
-from typing import Any, NamedTuple, TypeVar, cast
+from typing import Any, ClassVar, NamedTuple, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -96,6 +96,7 @@ def batch_first(output: CNetOutput) -> CNetOutput:
         output.message.transpose(0, 1),
         output.state,
         output.features.transpose(0, 1),
+        None if output.mi_q_values is None else output.mi_q_values.transpose(0, 1),
     )
 
 
@@ -173,6 +174,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     """
 
     policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
+    #: whether a loss of this learner trains the policy's optional MI value heads (``mi_value_head``)
+    trains_mi_value_head: ClassVar[bool] = False
     policy: MlpLstmPolicy
     policy_class: type[MlpLstmPolicy]
     replay_buffer: EpisodeReplayBuffer
@@ -323,6 +326,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         kwargs = {**self.policy_kwargs, "temperature": self.temperature}
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
         self.policy = self.policy.to(self.device)
+        if getattr(self.policy, "mi_value_head", False) and not self.trains_mi_value_head:
+            raise ValueError(
+                f"{type(self).__name__} has no MI reward to train an MI value head on: "
+                "drop policy_kwargs['mi_value_head'] or use an MI-shaping learner (CTDL, CTDUL)"
+            )
         self._collector = None
         self._lstm_states: LSTMStates | None = None
         # temporally-extended exploration: the held action and its steps left, per env and agent

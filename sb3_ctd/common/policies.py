@@ -37,17 +37,29 @@ class CNetOutput(NamedTuple):
     message: th.Tensor  # (T, B): the real-valued DIAL message
     state: tuple[th.Tensor, th.Tensor]  # LSTM (h, c), each (1, B, hidden)
     features: th.Tensor  # (T, B, lstm_hidden): LSTM outputs, for heads that subclasses add
+    mi_q_values: th.Tensor | None = None  # (T, B, n_actions): the MI value head's part, if any
 
 
 class CNet(nn.Module):
     """LSTM on the flat observation, then a two-layer MLP with dueling value/advantage heads
     (Q-values) and a one-unit message head (used by DIAL).
 
+    With ``mi_head`` a second dueling head estimates the part of Q that is the MI reward; the
+    Q-values are the sum of both heads while ``include_mi`` is set, the task head's alone when
+    it is not (a learner drops the MI part at once by unsetting it).
+
     Sequences are time-major, ``(T, B, obs_dim)``, so that one ATen LSTM call unrolls a whole
     batch of episodes.
     """
 
-    def __init__(self, obs_dim: int, n_actions: int, lstm_hidden_size: int = 128, hidden_size: int = 128):
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        lstm_hidden_size: int = 128,
+        hidden_size: int = 128,
+        mi_head: bool = False,
+    ):
         super().__init__()
         self.lstm = nn.LSTM(obs_dim, lstm_hidden_size)
         self.trunk = nn.Sequential(
@@ -59,6 +71,11 @@ class CNet(nn.Module):
         self.value = nn.Linear(hidden_size, 1)
         self.advantage = nn.Linear(hidden_size, n_actions)
         self.message = nn.Linear(hidden_size, 1)
+        self.mi_head = bool(mi_head)
+        self.include_mi = self.mi_head
+        if self.mi_head:
+            self.mi_value = nn.Linear(hidden_size, 1)
+            self.mi_advantage = nn.Linear(hidden_size, n_actions)
         for name, param in self.named_parameters():
             if "weight" in name:
                 nn.init.xavier_uniform_(param)
@@ -88,7 +105,12 @@ class CNet(nn.Module):
         out = self._heads(flat.index_select(0, rows), new_state)
         q_values = flat.new_zeros(len(flat), out.q_values.shape[-1]).index_copy(0, rows, out.q_values)
         message = flat.new_zeros(len(flat)).index_copy(0, rows, out.message)
-        return CNetOutput(q_values.view(*steps.shape, -1), message.view(steps.shape), new_state, features)
+        mi_q_values = None
+        if out.mi_q_values is not None:
+            mi_q_values = th.zeros_like(q_values).index_copy(0, rows, out.mi_q_values).view(*steps.shape, -1)
+        return CNetOutput(
+            q_values.view(*steps.shape, -1), message.view(steps.shape), new_state, features, mi_q_values
+        )
 
     def step(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
         """One time step, ``obs`` ``(B, d)`` and ``state`` each ``(B, hidden)``; outputs without the
@@ -116,7 +138,14 @@ class CNet(nn.Module):
         value = F.linear(hidden, self.value.weight, self.value.bias)
         q_values = value + advantage - advantage.mean(dim=-1, keepdim=True)
         message = F.linear(hidden, self.message.weight, self.message.bias).squeeze(-1)
-        return CNetOutput(q_values, message, state, features)
+        mi_q_values = None
+        if self.mi_head:
+            mi_advantage = F.linear(hidden, self.mi_advantage.weight, self.mi_advantage.bias)
+            mi_value = F.linear(hidden, self.mi_value.weight, self.mi_value.bias)
+            mi_q_values = mi_value + mi_advantage - mi_advantage.mean(dim=-1, keepdim=True)
+            if self.include_mi:
+                q_values = q_values + mi_q_values
+        return CNetOutput(q_values, message, state, features, mi_q_values)
 
     def states_along(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """LSTM ``(h, c)`` after each step of ``obs`` ``(T, B, d)``, each ``(T, B, hidden)``, from a zero
@@ -145,6 +174,10 @@ class MlpLstmPolicy(BasePolicy):
     :param message_hints: :meth:`predict` chooses the sender's hint by the sign of its message
         (:func:`hints_from_messages`); DIAL learners set it while DIAL is on, and a policy saved
         on its own keeps it.
+    :param mi_value_head: each C-Net gets a second dueling head for the MI reward's part of Q
+        (trained by the MI-shaping learners on the MI reward alone), so that a learner can drop
+        that part at once (:attr:`mi_in_q_values`) instead of waiting for it to decay.
+    :param mi_in_q_values: whether the Q-values include the MI head's part (with ``mi_value_head``).
     """
 
     def __init__(
@@ -158,6 +191,8 @@ class MlpLstmPolicy(BasePolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         message_hints: bool = False,
+        mi_value_head: bool = False,
+        mi_in_q_values: bool = True,
     ):
         super().__init__(
             observation_space,
@@ -177,11 +212,13 @@ class MlpLstmPolicy(BasePolicy):
         self.temperature = float(temperature)
         self.n_actions = [int(n) for n in action_space.nvec]
         self.message_hints = bool(message_hints)
+        self.mi_value_head = bool(mi_value_head)
         self.q_net = self._make_networks()
         self.q_net_target = self._make_networks()
         self.q_net_target.load_state_dict(self.q_net.state_dict())
         self.q_net_target.requires_grad_(False)
         self.q_net_target.train(False)
+        self.mi_in_q_values = mi_in_q_values
         self._make_extra_modules()
         # fused: Adam's whole step in one kernel, 2.7x cheaper than foreach on this CPU (0.46 ms)
         optimizer_kwargs = (
@@ -196,6 +233,17 @@ class MlpLstmPolicy(BasePolicy):
     def _make_extra_modules(self) -> None:
         """Build further trained modules and their targets (a mixer, say) before the optimizer is
         made; list them in :meth:`target_pairs`."""
+
+    @property
+    def mi_in_q_values(self) -> bool:
+        """Whether every C-Net's Q-values include its MI head's part (False without MI heads)."""
+        return self.mi_value_head and cast(CNet, self.q_net[AGENTS[0]]).include_mi
+
+    @mi_in_q_values.setter
+    def mi_in_q_values(self, value: bool) -> None:
+        for nets in (self.q_net, self.q_net_target):
+            for net in nets.values():
+                cast(CNet, net).include_mi = self.mi_value_head and bool(value)
 
     def target_pairs(self) -> list[tuple[nn.Module, nn.Module]]:
         """Every trained module with its target copy. A subclass that adds a trained module (a
@@ -223,6 +271,7 @@ class MlpLstmPolicy(BasePolicy):
                     n,
                     self.lstm_hidden_size,
                     self.hidden_size,
+                    mi_head=self.mi_value_head,
                 )
                 for agent, n in zip(AGENTS, self.n_actions)
             }
@@ -239,6 +288,8 @@ class MlpLstmPolicy(BasePolicy):
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
             message_hints=self.message_hints,
+            mi_value_head=self.mi_value_head,
+            mi_in_q_values=self.mi_in_q_values,
         )
         return data
 

@@ -50,6 +50,11 @@ class CTDUL(DIALAlgorithm, CTDL):
     utilization starts; ``n_discovery_episodes`` is then the latest switch. ``switch="fixed"``
     switches after exactly ``n_discovery_episodes`` episodes (the paper's reading).
 
+    With ``policy_kwargs={"mi_value_head": True}`` the MI reward's part of Q has its own head
+    during discovery (:class:`~sb3_ctd.common.mi_shaping.MIShapingAlgorithm`), and the switch
+    drops it from the Q-values at once: utilization starts from the task head's values instead
+    of waiting for Q-values inflated by the MI reward to decay.
+
     :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
     :param switch: ``"auto"`` or ``"fixed"``.
     :param switch_threshold: the greedy delivery fraction that counts as consistent discovery.
@@ -202,6 +207,10 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _fictitious_targets(self) -> bool:
         return self.stage == DISCOVERY and self.discovery_targets == "obl"
 
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.policy.mi_in_q_values = self.stage == DISCOVERY  # a loaded model is in its stage
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_check_env"]
 
@@ -237,6 +246,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.switch_episode = self._episode_num
         self._switch_timestep = self.num_timesteps
         self.policy.message_hints = self.dial_active
+        self.policy.mi_in_q_values = False  # with MI value heads: the task head's Q from now on
         for buffer in (self.replay_buffer, self.dial_replay_buffer):
             buffer.clear_cache()  # the cached target outputs were OBL's
         self.logger.record("utilization/switch_episode", self._episode_num)
@@ -291,8 +301,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         mi = self.utilization_beta * batch.extras["mi"] if paid_mi else 0.0
         return batch.rewards + mi + bonus
 
-    def _mi_losses(self, batch: EpisodeBatch, sender: CNetOutput) -> dict[str, th.Tensor]:
-        return super()._mi_losses(batch, sender) if self.stage == DISCOVERY else {}
+    def _mi_losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
+        return super()._mi_losses(batch, online) if self.stage == DISCOVERY else {}
 
     def _dump_logs(self) -> None:
         self.logger.record("utilization/stage", float(self.stage == UTILIZATION))
