@@ -17,6 +17,7 @@ medians and the median of the per-round ratios are reported. One torch thread.
 padded call, ``pack_padded_sequence``, the padded batch cut into time chunks that drop the
 finished episodes, a Python-loop LSTM with a hand-written backward) and the heads on every row
 against the heads on each episode's own rows, on a batch with the replay's episode lengths, and
+both agents' LSTMs in one call against two, and
 the floor and IQL's update under bfloat16 autocast (oneDNN's AMX / AVX-512 BF16 kernels where the
 CPU has them; not the package's way: the update stays in float32).
 """
@@ -237,6 +238,30 @@ def lever_runs(lengths: np.ndarray) -> dict[str, Callable[[], None]]:
     }
 
 
+def batched_agents_runs() -> dict[str, Callable[[], None]]:
+    """Both agents' LSTMs forward and backward on the padded batch: two calls (the package), one
+    block-diagonal LSTM over both observations (hidden 256, the same maths with the off-diagonal
+    blocks held at 0), and one LSTM over both agents' episodes stacked as a batch of 64 (which
+    would share the weights between the roles, as the paper does not: a bound on what one call
+    could save)."""
+    th.manual_seed(0)
+    sender, receiver = (nn.LSTM(d, HIDDEN) for d in OBS_DIMS)
+    block = nn.LSTM(sum(OBS_DIMS), 2 * HIDDEN)
+    shared = nn.LSTM(max(OBS_DIMS), HIDDEN)
+    x_s, x_r = (th.rand(STEPS + 1, BATCH, d) for d in OBS_DIMS)
+    both = th.cat([x_s, x_r], dim=-1)
+    stacked = th.cat([x_s, nn.functional.pad(x_r, (0, OBS_DIMS[0] - OBS_DIMS[1]))], dim=1)
+
+    def two_calls():
+        (sender(x_s)[0].sum() + receiver(x_r)[0].sum()).backward()
+
+    return {
+        "both LSTMs, two calls (the package)": two_calls,
+        "both LSTMs, one block-diagonal call": lambda: block(both)[0].sum().backward(),
+        "both LSTMs, one call, batch 64 (shared)": lambda: shared(stacked)[0].sum().backward(),
+    }
+
+
 def bf16(run: Callable[[], None]) -> Callable[[], None]:
     """``run`` under CPU autocast to bfloat16 (matrix products and the LSTM in bf16, Adam in fp32)."""
 
@@ -289,6 +314,13 @@ def main(argv: list[str] | None = None) -> None:
             ref = base if name.startswith("LSTM") else statistics.median(times["heads, every padded row"])
             print(
                 f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / ref:5.2f}x"
+            )
+        times = interleaved(batched_agents_runs(), args.rounds)
+        print("\n# both agents' LSTMs in one call")
+        base = statistics.median(times["both LSTMs, two calls (the package)"])
+        for name, values in times.items():
+            print(
+                f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / base:5.2f}x"
             )
         times = interleaved(bf16_runs(models["IQL"]), args.rounds)
         print("\n# IQL's update and the floor under bfloat16 autocast")

@@ -44,7 +44,11 @@ def test_update_floor_levers_each_run_once(monkeypatch):
     monkeypatch.syspath_prepend(str(BENCHMARKS))
     benchmark = load("update_floor")
     model = benchmark.trained_model("IQL", steps=1200)
-    runs = {**benchmark.lever_runs(benchmark.replay_lengths(model)), **benchmark.bf16_runs(model)}
+    runs = {
+        **benchmark.lever_runs(benchmark.replay_lengths(model)),
+        **benchmark.batched_agents_runs(),
+        **benchmark.bf16_runs(model),
+    }
     updates = model._n_updates
     for run in runs.values():
         run()
