@@ -321,3 +321,15 @@ def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(t
 def test_a_learner_without_the_mi_reward_refuses_mi_value_heads():
     with pytest.raises(ValueError, match="MI value head"):
         DIAL("MlpLstmPolicy", on_booths(), policy_kwargs={"mi_value_head": True}, **TINY)
+
+
+def test_ctdul_sets_its_utilization_replay_ratio_at_the_switch_and_keeps_it_when_reloaded(tmp_path):
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, utilization_gradient_steps=3, **TINY)
+    assert model.gradient_steps == 1
+    model.start_utilization()
+    assert model.gradient_steps == 3
+    model.save(tmp_path / "ctdul.zip")
+    assert CTDUL.load(tmp_path / "ctdul.zip").gradient_steps == 3
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="utilization_gradient_steps"):
+            CTDUL("MlpLstmPolicy", on_booths(), utilization_gradient_steps=bad, **TINY)

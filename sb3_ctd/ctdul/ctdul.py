@@ -69,6 +69,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param utilization_mi_agents: who is paid that MI reward: ``"both"`` (the team reward, as in
         discovery) or ``"sender"`` (the sender alone, so that it keeps coming to its booth while
         the receiver learns from the task reward and the delivery bonus only).
+    :param utilization_gradient_steps: gradient updates per ``train_freq`` finished episodes after
+        the switch (None: ``gradient_steps`` in both stages): a higher replay ratio for
+        utilization alone.
     :param delivery_bonus: a team reward after the switch on the first delivered message of each
         episode (once: it pays both agents for meeting while a protocol forms, but not for
         staying on the booths after the message).
@@ -122,6 +125,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         iql_n_steps: int = 20,
         utilization_beta: float = 0.0,
         utilization_mi_agents: str = "both",
+        utilization_gradient_steps: int | None = None,
         delivery_bonus: float = 0.5,
         early_delivery: bool = True,
         discovery_initial_eps: float = 0.0,
@@ -156,6 +160,14 @@ class CTDUL(DIALAlgorithm, CTDL):
                 or value < (0 if name == "n_discovery_episodes" else 1)
             ):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if utilization_gradient_steps is not None and (
+            isinstance(utilization_gradient_steps, bool)
+            or not isinstance(utilization_gradient_steps, int)
+            or utilization_gradient_steps < 0
+        ):
+            raise ValueError(
+                f"utilization_gradient_steps must be None or an int >= 0, got {utilization_gradient_steps!r}"
+            )
         check_probability(
             switch_threshold=switch_threshold,
             discovery_initial_eps=discovery_initial_eps,
@@ -177,6 +189,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.iql_n_steps = iql_n_steps
         self.utilization_beta = float(utilization_beta)
         self.utilization_mi_agents = utilization_mi_agents
+        self.utilization_gradient_steps = utilization_gradient_steps
         self.delivery_bonus = float(delivery_bonus)
         self.early_delivery = bool(early_delivery)
         self.discovery_initial_eps = float(discovery_initial_eps)
@@ -247,9 +260,12 @@ class CTDUL(DIALAlgorithm, CTDL):
         self._switch_timestep = self.num_timesteps
         self.policy.message_hints = self.dial_active
         self.policy.mi_in_q_values = False  # with MI value heads: the task head's Q from now on
+        if self.utilization_gradient_steps is not None:
+            self.gradient_steps = self.utilization_gradient_steps  # saved with the model
         for buffer in (self.replay_buffer, self.dial_replay_buffer):
             buffer.clear_cache()  # the cached target outputs were OBL's
-        self.logger.record("utilization/switch_episode", self._episode_num)
+        if getattr(self, "_logger", None) is not None:  # no logger before the first learn()
+            self.logger.record("utilization/switch_episode", self._episode_num)
         if self.verbose >= 1:
             print(f"CTDUL: utilization from episode {self._episode_num}")
 
