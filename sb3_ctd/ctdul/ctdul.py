@@ -147,27 +147,18 @@ class CTDUL(DIALAlgorithm, CTDL):
             raise ValueError(
                 f"utilization_mi_agents must be 'both' or 'sender', got {utilization_mi_agents!r}"
             )
-        for name, value in (
-            ("n_discovery_episodes", n_discovery_episodes),
-            ("switch_patience", switch_patience),
-            ("switch_check_freq", switch_check_freq),
-            ("switch_check_episodes", switch_check_episodes),
-            ("iql_n_steps", iql_n_steps),
-        ):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, int)
-                or value < (0 if name == "n_discovery_episodes" else 1)
-            ):
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if utilization_gradient_steps is not None and (
-            isinstance(utilization_gradient_steps, bool)
-            or not isinstance(utilization_gradient_steps, int)
-            or utilization_gradient_steps < 0
-        ):
-            raise ValueError(
-                f"utilization_gradient_steps must be None or an int >= 0, got {utilization_gradient_steps!r}"
-            )
+        counts = [
+            ("n_discovery_episodes", n_discovery_episodes, 0),
+            ("switch_patience", switch_patience, 1),
+            ("switch_check_freq", switch_check_freq, 1),
+            ("switch_check_episodes", switch_check_episodes, 1),
+            ("iql_n_steps", iql_n_steps, 1),
+        ]
+        if utilization_gradient_steps is not None:
+            counts.append(("utilization_gradient_steps", utilization_gradient_steps, 0))
+        for name, value, minimum in counts:
+            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
         check_probability(
             switch_threshold=switch_threshold,
             discovery_initial_eps=discovery_initial_eps,
