@@ -283,6 +283,13 @@ def bf16_runs(model) -> dict[str, Callable[[], None]]:
     }
 
 
+def print_relative(times: dict[str, list[float]], reference: Callable[[str], str]) -> None:
+    """Each run's median ms and its ratio to the median of the run ``reference(name)`` names."""
+    for name, values in times.items():
+        median = statistics.median(values)
+        print(f"  {name:<42} {median:7.2f} ms  {median / statistics.median(times[reference(name)]):5.2f}x")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -309,26 +316,20 @@ def main(argv: list[str] | None = None) -> None:
             f"{32 * (lengths.max() + 1)} padded rows real"
         )
         times = interleaved(lever_runs(lengths), args.rounds)
-        base = statistics.median(times["LSTM, one padded call (the package)"])
-        for name, values in times.items():
-            ref = base if name.startswith("LSTM") else statistics.median(times["heads, every padded row"])
-            print(
-                f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / ref:5.2f}x"
-            )
-        times = interleaved(batched_agents_runs(), args.rounds)
+        print_relative(
+            times,
+            lambda name: (
+                "LSTM, one padded call (the package)"
+                if name.startswith("LSTM")
+                else "heads, every padded row"
+            ),
+        )
         print("\n# both agents' LSTMs in one call")
-        base = statistics.median(times["both LSTMs, two calls (the package)"])
-        for name, values in times.items():
-            print(
-                f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / base:5.2f}x"
-            )
-        times = interleaved(bf16_runs(models["IQL"]), args.rounds)
+        print_relative(
+            interleaved(batched_agents_runs(), args.rounds), lambda _: "both LSTMs, two calls (the package)"
+        )
         print("\n# IQL's update and the floor under bfloat16 autocast")
-        for name, values in times.items():
-            ref = statistics.median(times[name.split(",")[0]])
-            print(
-                f"  {name:<42} {statistics.median(values):7.2f} ms  {statistics.median(values) / ref:5.2f}x"
-            )
+        print_relative(interleaved(bf16_runs(models["IQL"]), args.rounds), lambda name: name.split(",")[0])
     print(f"# load average (1 min) {os.getloadavg()[0]:.2f} at the end")
 
 

@@ -48,7 +48,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import obs_as_tensor, safe_mean
+from stable_baselines3.common.utils import obs_as_tensor, safe_mean, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.belief import sample_categorical
@@ -326,7 +326,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         kwargs = {**self.policy_kwargs, "temperature": self.temperature}
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
         self.policy = self.policy.to(self.device)
-        if getattr(self.policy, "mi_value_head", False) and not self.trains_mi_value_head:
+        if self.policy.mi_value_head and not self.trains_mi_value_head:
             raise ValueError(
                 f"{type(self).__name__} has no MI reward to train an MI value head on: "
                 "drop policy_kwargs['mi_value_head'] or use an MI-shaping learner (CTDL, CTDUL)"
@@ -405,8 +405,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         learning_rate = self.current_learning_rate
         self.logger.record("train/learning_rate", learning_rate)
         for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate
+            update_learning_rate(optimizer, learning_rate)
 
     @property
     def _steps_after_warm_up(self) -> int:
