@@ -11,7 +11,7 @@ import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDUL, DIAL
 from sb3_ctd.common.dial import dru, with_live_tokens
 from sb3_ctd.common.policies import hints_from_messages
-from sb3_ctd.ctdul.ctdul import first_deliveries
+from sb3_ctd.ctdul.ctdul import delivery_bonuses, first_deliveries
 
 TINY = {"learning_starts": 50, "batch_size": 4, "dial_batch_size": 4}
 
@@ -93,6 +93,20 @@ def test_a_dial_model_hints_by_its_message_in_predict_and_rollout():
     assert model.predict(obs, deterministic=True)[0][0] == 5
 
 
+def test_delivery_bonuses_on_the_delivery_or_on_the_exit_after_it():
+    delivered = th.tensor([[0, 1, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0]]).bool()
+    # episode 0 exits after its delivery, 1 unheard, 2 is truncated, 3 on the delivery's own step
+    terminated = th.tensor([[0, 0, 0, 1, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 1, 0]]).bool()
+    on_delivery = delivery_bonuses(delivered, terminated, 0.5)
+    assert on_delivery.tolist() == [[0, 0.5, 0, 0, 0], [0] * 5, [0, 0, 0.5, 0, 0], [0, 0, 0, 0.5, 0]]
+    early = delivery_bonuses(delivered, terminated, 0.5, episode_limit=10)
+    th.testing.assert_close(early[:, 1:4].sum(dim=1), th.tensor([0.45, 0.0, 0.4, 0.35]))
+    at_exit = delivery_bonuses(delivered, terminated, 0.5, episode_limit=10, at_exit=True)
+    expected = th.zeros(4, 5)
+    expected[0, 3] = 0.45
+    th.testing.assert_close(at_exit, expected)
+
+
 def test_first_deliveries():
     delivered = th.tensor([[False, True, True, False], [False, False, False, False]])
     assert first_deliveries(delivered).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
@@ -141,6 +155,11 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     model.early_delivery = True
     left = 1 - th.arange(batch.rewards.shape[1]) / 20
     th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left)
+    model.bonus_at_exit = True
+    exits = batch.terminated & batch.mask
+    paid = delivery_bonuses(delivered, exits, 0.5, episode_limit=20, at_exit=True)
+    assert paid.sum() > 0 and (paid[~exits] == 0).all()
+    th.testing.assert_close(model._rewards(batch), batch.rewards + paid)
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
 
 

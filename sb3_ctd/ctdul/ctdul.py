@@ -31,6 +31,31 @@ def first_deliveries(delivered: th.Tensor) -> th.Tensor:
     return delivered * (th.cumsum(delivered, dim=1) == 1)
 
 
+def delivery_bonuses(
+    delivered: th.Tensor,
+    terminated: th.Tensor,
+    bonus: float,
+    episode_limit: int | None = None,
+    at_exit: bool = False,
+) -> th.Tensor:
+    """``(B, T)`` float: CTDUL's delivery bonus on each step.
+
+    ``bonus`` for the first delivered message of each episode, shrunk linearly with its step to
+    0 at ``episode_limit`` (None: not shrunk). Paid on the delivery's step, or with ``at_exit``
+    on the step that ends the episode at an exit (``terminated``) after the delivery's step, so
+    that a delivery earns the bonus only when the receiver goes on to use it.
+    """
+    first = first_deliveries(delivered)
+    if episode_limit is not None:
+        first = first * (
+            1.0 - th.arange(first.shape[1], device=first.device, dtype=first.dtype) / episode_limit
+        )
+    if not at_exit:
+        return bonus * first
+    heard = (th.cumsum(delivered.to(th.float32), dim=1) - delivered.to(th.float32)) > 0
+    return bonus * first.sum(dim=1, keepdim=True) * (terminated & heard)
+
+
 class CTDUL(DIALAlgorithm, CTDL):
     """Cheap talk discovery and utilization learning (Lo et al. 2023, section 5.2, Algorithm 1).
 
@@ -79,6 +104,9 @@ class CTDUL(DIALAlgorithm, CTDL):
         at the episode limit: a message is worth the time left to use it, so the sender is paid
         to deliver early rather than merely to deliver. Chosen on SPBMaze seeds 0-3 at 10 000
         episodes: 2 of 4 seeds solved with it, 1 of 4 with a flat bonus (``docs/results.md``).
+    :param bonus_at_exit: pay the delivery bonus on the step the receiver exits after the
+        delivery instead of on the delivery itself: meeting and then camping on the booths
+        earns nothing, meeting and then taking an exit earns the bonus (and the exit's reward).
     :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
         discovery (0, the default: Boltzmann play only, as the paper). Where the booth is a long
         walk from the sender (a layout of our own: 6 steps, in an alcove), Boltzmann play at
@@ -128,6 +156,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         utilization_gradient_steps: int | None = None,
         delivery_bonus: float = 0.5,
         early_delivery: bool = True,
+        bonus_at_exit: bool = False,
         discovery_initial_eps: float = 0.0,
         discovery_final_eps: float = 0.0,
         discovery_eps_decay: float = 0.0,
@@ -183,6 +212,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.utilization_gradient_steps = utilization_gradient_steps
         self.delivery_bonus = float(delivery_bonus)
         self.early_delivery = bool(early_delivery)
+        self.bonus_at_exit = bool(bonus_at_exit)
         self.discovery_initial_eps = float(discovery_initial_eps)
         self.discovery_final_eps = float(discovery_final_eps)
         self.discovery_eps_decay = float(discovery_eps_decay)
@@ -298,12 +328,14 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
         if self.stage == DISCOVERY:
             return super()._rewards(batch, agent_index)
-        delivered = batch.extras["message_delivered"] & batch.mask
-        bonus = self.delivery_bonus * first_deliveries(delivered)
-        if self.early_delivery:
-            assert self.maze_config is not None  # set up with the model
-            steps = th.arange(bonus.shape[1], device=bonus.device, dtype=bonus.dtype)
-            bonus = bonus * (1.0 - steps / self.maze_config.episode_limit)
+        assert self.maze_config is not None  # set up with the model
+        bonus = delivery_bonuses(
+            batch.extras["message_delivered"] & batch.mask,
+            batch.terminated & batch.mask,
+            self.delivery_bonus,
+            self.maze_config.episode_limit if self.early_delivery else None,
+            self.bonus_at_exit,
+        )
         paid_mi = self.utilization_mi_agents == "both" or agent_index == AGENTS.index("sender")
         mi = self.utilization_beta * batch.extras["mi"] if paid_mi else 0.0
         return batch.rewards + mi + bonus
