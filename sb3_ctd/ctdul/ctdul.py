@@ -107,6 +107,8 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param bonus_at_exit: pay the delivery bonus on the step the receiver exits after the
         delivery instead of on the delivery itself: meeting and then camping on the booths
         earns nothing, meeting and then taking an exit earns the bonus (and the exit's reward).
+        Off by default: on the one camping seed it was tried on, the agents stopped meeting
+        instead (``docs/results.md``).
     :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
         discovery (0, the default: Boltzmann play only, as the paper). Where the booth is a long
         walk from the sender (a layout of our own: 6 steps, in an alcove), Boltzmann play at
