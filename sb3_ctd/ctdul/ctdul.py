@@ -126,7 +126,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         steps (None: one step). A receiver that has learned to wait after one token must walk
         several cells to find the exit it means; with one-step epsilon one SPBMaze seed of four
         never did. Chosen on SPBMaze seeds 0-3: 4 of 4 solved within 20 000 episodes with 2.0,
-        3 of 4 without (``docs/results.md``).
+        3 of 4 without; 1.5 (longer holds) solved more seeds of two layouts of our own, and
+        SPBMaze's later (``docs/results.md``).
     :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4: every CTDUL result
         was measured with it; CTDL's own default of 1e-3 was chosen for CTDL alone).
     :param final_learning_rate: None (the default): ``learning_rate`` throughout; a number: the
