@@ -52,7 +52,8 @@ def delivery_bonuses(
         )
     if not at_exit:
         return bonus * first
-    heard = (th.cumsum(delivered.to(th.float32), dim=1) - delivered.to(th.float32)) > 0
+    sent = delivered.to(th.float32)
+    heard = (th.cumsum(sent, dim=1) - sent) > 0  # a message delivered on an earlier step
     return bonus * first.sum(dim=1, keepdim=True) * (terminated & heard)
 
 
