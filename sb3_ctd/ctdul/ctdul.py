@@ -91,8 +91,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         the paper's IQL + MI + DIAL ablation).
     :param dial: DIAL's updates and hints after the switch (False: the OBL + MI, then IQL ablation).
     :param iql_n_steps: length of the IQL targets' reward sums (20: Monte-Carlo within an episode).
-        5 solved SPBMaze and a layout of our own in 4 of 4 seeds each (the default: 4 and 2),
-        SPBMaze later (``docs/results.md``).
+        5 solved a layout of our own in 4 of 4 seeds (the default: 2) but SPBMaze in 4 of 6
+        (the default: 6 of 6; ``docs/results.md``).
     :param utilization_beta: the MI reward's weight after the switch (0: the task reward only).
     :param utilization_mi_agents: who is paid that MI reward: ``"both"`` (the team reward, as in
         discovery) or ``"sender"`` (the sender alone, so that it keeps coming to its booth while
