@@ -272,6 +272,18 @@ def bf16(run: Callable[[], None]) -> Callable[[], None]:
     return run_bf16
 
 
+def bf16_lstm_supported() -> bool:
+    """Whether this CPU runs an LSTM under bfloat16 autocast: oneDNN needs AVX-512 BF16 or AMX
+    for it and raises ``could not create a primitive descriptor`` on CPUs without them."""
+    lstm = th.nn.LSTM(4, 4)
+    try:
+        with th.autocast("cpu", dtype=th.bfloat16):
+            lstm(th.zeros(2, 1, 4))[0].sum().backward()
+    except RuntimeError:
+        return False
+    return True
+
+
 def bf16_runs(model) -> dict[str, Callable[[], None]]:
     """The floor and the learner's update, each in float32 and under bfloat16 autocast."""
     floor, update = floor_update(), lambda: model.train(1, model.batch_size)
@@ -329,7 +341,11 @@ def main(argv: list[str] | None = None) -> None:
             interleaved(batched_agents_runs(), args.rounds), lambda _: "both LSTMs, two calls (the package)"
         )
         print("\n# IQL's update and the floor under bfloat16 autocast")
-        print_relative(interleaved(bf16_runs(models["IQL"]), args.rounds), lambda name: name.split(",")[0])
+        if bf16_lstm_supported():
+            times = interleaved(bf16_runs(models["IQL"]), args.rounds)
+            print_relative(times, lambda name: name.split(",")[0])
+        else:
+            print("  unsupported on this CPU (no AVX-512 BF16 or AMX for oneDNN's bfloat16 LSTM)")
     print(f"# load average (1 min) {os.getloadavg()[0]:.2f} at the end")
 
 

@@ -20,7 +20,7 @@ from stable_baselines3 import DQN
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import JointActionWrapper, MIRewardWrapper, SingleAgentView
-from sb3_ctd.envs.core import RIGHT
+from sb3_ctd.maze.core import RIGHT
 
 
 def train(env: gym.Env, policy: str, timesteps: int, seed: int, label: str) -> None:

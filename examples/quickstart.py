@@ -38,10 +38,10 @@ from matplotlib.patches import Patch
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDUL, evaluate
 from sb3_ctd.common.policies import MlpLstmPolicy
-from sb3_ctd.envs.core import ACTION_NAMES, Maze
 from sb3_ctd.envs.render import legend_entries, render_rgb_array
 from sb3_ctd.experiments import ctu, heatmap
 from sb3_ctd.experiments.runner import TrainJob
+from sb3_ctd.maze.core import ACTION_NAMES, Maze
 from sb3_ctd.training import train_run
 
 #: The greedy return from which the trained policy counts as solving the maze.

@@ -22,7 +22,7 @@ from sb3_ctd.envs import (
 )
 from sb3_ctd.iql import IQL, IQLMI
 from sb3_ctd.maa2c import MAA2C
-from sb3_ctd.mi import mi_heatmap, mutual_information
+from sb3_ctd.maze.mi import mi_heatmap, mutual_information
 from sb3_ctd.obl import OBL
 from sb3_ctd.qmix import QMIX
 from sb3_ctd.si import SI

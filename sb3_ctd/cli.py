@@ -29,7 +29,7 @@ import torch as th
 from sb3_ctd import __version__, registry
 from sb3_ctd.common.callbacks import format_duration
 from sb3_ctd.common.evaluation import evaluate
-from sb3_ctd.envs.core import ACTION_NAMES
+from sb3_ctd.maze.core import ACTION_NAMES
 from sb3_ctd.training import (
     MAX_EVAL_ENVS,
     PROG,

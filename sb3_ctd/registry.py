@@ -30,9 +30,9 @@ from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.ctdul import CTDUL
 from sb3_ctd.dial import DIAL
-from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.iql import IQL, IQLMI
 from sb3_ctd.maa2c import MAA2C
+from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.obl import OBL
 from sb3_ctd.qmix import QMIX
 from sb3_ctd.si import SI

@@ -14,9 +14,9 @@ import weakref
 import numpy as np
 import pytest
 
-from sb3_ctd import belief as bl
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import N_ACTIONS, Maze, MazeState
+from sb3_ctd.maze import belief as bl
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import N_ACTIONS, Maze, MazeState
 
 HORIZON = 3
 
@@ -326,7 +326,6 @@ def test_decoy_layouts_and_cache():
     assert bl.receiver_belief(maze=a, receiver_cells=cells, tokens=tokens)[0, 1, a.sender_cell(4, 0)] > 0
     assert bl.receiver_belief(maze=b, receiver_cells=cells, tokens=tokens)[0, 1, b.sender_cell(4, 0)] == 0
     assert bl.belief_tables(a) is bl.belief_tables(a) and bl.belief_tables(a) is not bl.belief_tables(b)
-    assert bl.belief_tables(a) is a.tables.belief  # kept on the maze itself
     gone = weakref.ref(a)
     del a, b
     gc.collect()

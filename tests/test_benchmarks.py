@@ -44,15 +44,37 @@ def test_update_floor_levers_each_run_once(monkeypatch):
     monkeypatch.syspath_prepend(str(BENCHMARKS))
     benchmark = load("update_floor")
     model = benchmark.trained_model("IQL", steps=1200)
-    runs = {
-        **benchmark.lever_runs(benchmark.replay_lengths(model)),
-        **benchmark.batched_agents_runs(),
-        **benchmark.bf16_runs(model),
-    }
-    updates = model._n_updates
+    runs = {**benchmark.lever_runs(benchmark.replay_lengths(model)), **benchmark.batched_agents_runs()}
     for run in runs.values():
         run()
-    assert model._n_updates == updates + 2  # the update, in float32 and under bf16 autocast
+    fp32 = benchmark.bf16_runs(model)
+    updates = model._n_updates
+    fp32["update"]()
+    fp32["floor"]()
+    assert model._n_updates == updates + 1
+
+
+def test_update_floor_bf16_levers_run_where_the_cpu_has_bf16(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("update_floor")
+    if not benchmark.bf16_lstm_supported():
+        pytest.skip("this CPU has no AVX-512 BF16 or AMX: oneDNN cannot run a bfloat16 LSTM")
+    model = benchmark.trained_model("IQL", steps=1200)
+    runs = benchmark.bf16_runs(model)
+    updates = model._n_updates
+    runs["update, bf16 autocast"]()
+    runs["floor, bf16 autocast"]()
+    assert model._n_updates == updates + 1
+
+
+def test_update_floor_prints_unsupported_where_the_cpu_lacks_bf16(monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("update_floor")
+    monkeypatch.setattr(benchmark, "bf16_lstm_supported", lambda: False)
+    trained = benchmark.trained_model
+    monkeypatch.setattr(benchmark, "trained_model", lambda name: trained(name, steps=1200))
+    benchmark.main(["--rounds", "1", "--levers"])
+    assert "unsupported on this CPU" in capsys.readouterr().out
 
 
 def test_env_throughput_runs(capsys):

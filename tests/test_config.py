@@ -6,8 +6,8 @@ import json
 
 import pytest
 
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import Maze
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import Maze
 
 SPB = PBMazeConfig.spbmaze
 

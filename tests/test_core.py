@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import (
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import (
     ACTION_TOKEN,
     DOWN,
     GOAL_DOWN,

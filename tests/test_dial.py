@@ -270,7 +270,7 @@ def test_mirrored_exits_are_true_episodes_of_the_other_goal():
     """Replayed through the simulator with the other goal, the relabelled actions give exactly the
     relabelled observations and rewards."""
     from sb3_ctd.common.dial import mirrored_exits
-    from sb3_ctd.envs.core import Maze
+    from sb3_ctd.maze.core import Maze
 
     model = filled_dial(steps=6000)
     maze = Maze.from_config(model.maze_config)

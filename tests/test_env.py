@@ -12,9 +12,9 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
 from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
 
 RESET_KEYS = {"sender_pos", "receiver_pos", "goal", "channel_live", "booth"}
 STEP_KEYS = RESET_KEYS | {"mi", "mi_table", "message_delivered"}

@@ -13,9 +13,10 @@ import itertools
 import numpy as np
 import pytest
 
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import N_ACTIONS, NOOP, Maze, MazeState
 from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import N_ACTIONS, NOOP, Maze, MazeState
+from sb3_ctd.maze.mi import mi_rewards
 
 CONFIGS = {
     # a noisy costly booth, an alcove booth, intermediate reward: every reward term at once
@@ -76,7 +77,7 @@ def test_every_state_and_joint_action_steps_as_the_core(config):
     np.testing.assert_allclose(columns[12], out.reward, rtol=0, atol=1e-12)
     assert np.array_equal(columns[13], out.terminated) and np.array_equal(columns[14], out.truncated)
     assert np.array_equal(columns[15], out.delivered)
-    np.testing.assert_array_equal(columns[16], maze.tables.mi_reward[start.sender, start.receiver])
+    np.testing.assert_array_equal(columns[16], mi_rewards(maze)[start.sender, start.receiver])
     np.testing.assert_array_equal(
         np.stack(columns[17]), maze.sender_observation(out.state.sender, start.goal)
     )

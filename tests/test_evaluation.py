@@ -17,7 +17,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import sb3_ctd
 from sb3_ctd import IQL, CTDEvalCallback, MIRewardWrapper, PBMazeConfig, PBMazeEnv, evaluate
-from sb3_ctd.envs.core import ACTION_NAMES, DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
+from sb3_ctd.maze.core import ACTION_NAMES, DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
 # make small LSTM updates 20x slower

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from sb3_ctd.cli import main
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import Maze
 from sb3_ctd.experiments.policy_at_booth import probe_sender_policy, shortest_path
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import Maze
 from sb3_ctd.training import SettingsError
 
 TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import GOAL_DOWN, GOAL_UP, Maze
 from sb3_ctd.envs.render import legend_entries, render_rgb_array
 from sb3_ctd.experiments import booths, ctd, heatmap, plotting, policy_at_booth
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import GOAL_DOWN, GOAL_UP, Maze
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 BOOTHS = ["perfect", "costly", "noisy"]

@@ -12,9 +12,9 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.experiments.heatmap import main, paper_configs, plot_heatmaps
-from sb3_ctd.mi import mi_heatmap
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.mi import mi_heatmap
 
 
 def test_plot_heatmaps_writes_the_png_and_the_raw_arrays(tmp_path):

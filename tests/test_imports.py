@@ -1,38 +1,96 @@
-"""The import structure of the envs, the MI and the belief: the config is a leaf and module-level
-imports form no cycle (the core reaches the MI and the belief lazily, for its table cache)."""
+"""The package's import structure: the maze's pure modules form a one-way chain
+(``config -> core -> {mi, belief}``) that imports nothing else of the package, and no module of
+the package reaches itself through imports, counting those inside functions (type-checking-only
+imports aside: they never run)."""
 
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parents[1] / "sb3_ctd"
 
 
-def imports(path: Path, module_level_only: bool) -> set[str]:
-    """The ``sb3_ctd`` modules a source file imports (at module level only, or anywhere)."""
-    tree = ast.parse(path.read_text())
-    nodes = tree.body if module_level_only else list(ast.walk(tree))
-    found = set()
-    for node in nodes:
-        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("sb3_ctd"):
-            found.add(node.module)
-        elif isinstance(node, ast.Import):
-            found.update(a.name for a in node.names if a.name.startswith("sb3_ctd"))
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+MODULES = {module_name(path): path for path in PACKAGE.rglob("*.py")}
+
+
+def _runtime_nodes(tree: ast.AST) -> list[ast.AST]:
+    """Every node of ``tree`` outside ``if TYPE_CHECKING:`` blocks."""
+    found: list[ast.AST] = []
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            stack.extend(node.orelse)
+            continue
+        found.append(node)
+        stack.extend(ast.iter_child_nodes(node))
     return found
 
 
-def test_the_config_imports_no_other_module_of_the_package():
-    # the config is plain validated data: the core is compiled from it, never the other way round
-    assert imports(PACKAGE / "envs" / "config.py", module_level_only=False) == set()
+def imports(path: Path) -> set[str]:
+    """The package's modules that ``path`` imports anywhere (module level or in a function)."""
+    found = set()
+    for node in _runtime_nodes(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("sb3_ctd"):
+            found.add(node.module)
+            # ``from sb3_ctd.maze import belief`` imports the module sb3_ctd.maze.belief
+            names = (f"{node.module}.{a.name}" for a in node.names)
+            found.update(name for name in names if name in MODULES)
+        elif isinstance(node, ast.Import):
+            found.update(a.name for a in node.names if a.name.startswith("sb3_ctd"))
+    own = module_name(path)
+    # importing a module runs its packages' __init__ first
+    parents = {".".join(m.split(".")[:k]) for m in found for k in range(1, m.count(".") + 1)}
+    return ({m for m in found | parents if m in MODULES}) - {own} - _ancestors(own)
 
 
-def test_the_envs_the_mi_and_the_belief_import_each_other_without_a_cycle():
-    files = {f"sb3_ctd.envs.{p.stem}": p for p in (PACKAGE / "envs").glob("*.py") if p.stem != "__init__"}
-    files |= {"sb3_ctd.mi": PACKAGE / "mi.py", "sb3_ctd.belief": PACKAGE / "belief.py"}
-    graph = {name: imports(path, module_level_only=True) & set(files) for name, path in files.items()}
+def _ancestors(module: str) -> set[str]:
+    parts = module.split(".")
+    return {".".join(parts[:k]) for k in range(1, len(parts))}
 
-    def reaches(start: str, target: str, seen: set[str]) -> bool:
-        return any(n == target or (n not in seen and reaches(n, target, seen | {n})) for n in graph[start])
 
-    assert not [name for name in graph if reaches(name, name, set())]
+GRAPH = {name: imports(path) for name, path in MODULES.items()}
+
+
+def test_the_maze_modules_import_one_way_and_nothing_else_of_the_package():
+    maze = {name: deps for name, deps in GRAPH.items() if name.startswith("sb3_ctd.maze")}
+    assert maze["sb3_ctd.maze.config"] == set()
+    assert maze["sb3_ctd.maze.core"] == {"sb3_ctd.maze.config"}
+    for leaf in ("sb3_ctd.maze.mi", "sb3_ctd.maze.belief"):
+        assert maze[leaf] <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core"}
+    assert all(dep.startswith("sb3_ctd.maze") for deps in maze.values() for dep in deps)
+
+
+def _cycle_through(start: str) -> list[str] | None:
+    """A chain of imports from ``start`` back to itself, or None."""
+    stack = [(start, [start])]
+    seen: set[str] = set()
+    while stack:
+        node, path = stack.pop()
+        for dep in GRAPH.get(node, ()):
+            if dep == start:
+                return [*path, dep]
+            if dep not in seen:
+                seen.add(dep)
+                stack.append((dep, [*path, dep]))
+    return None
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if m != "sb3_ctd"))
+def test_no_module_reaches_itself_through_imports(module):
+    # the package's own __init__ imports the public API; a module below it that imports
+    # ``sb3_ctd`` (its version, say) closes no cycle unless the __init__ imports that module
+    assert _cycle_through(module) is None, " -> ".join(_cycle_through(module) or [])
+
+
+def test_the_graph_sees_function_level_imports():
+    # the check is only as good as its parser: an import inside a function counts
+    assert "sb3_ctd.envs.render" in GRAPH["sb3_ctd.envs.pbmaze"]

@@ -9,9 +9,15 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import HINT_DOWN, HINT_UP, N_ACTIONS, Maze, MazeState
-from sb3_ctd.mi import mi_heatmap, mi_reward_table, mutual_information, mutual_information_torch, state_mi
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import HINT_DOWN, HINT_UP, N_ACTIONS, Maze, MazeState
+from sb3_ctd.maze.mi import (
+    mi_heatmap,
+    mi_reward_table,
+    mutual_information,
+    mutual_information_torch,
+    state_mi,
+)
 
 SPB = Maze.from_config(PBMazeConfig.spbmaze())
 LOG2_3 = math.log2(3)

@@ -9,7 +9,7 @@ from stable_baselines3.common.env_util import make_vec_env
 import sb3_ctd  # noqa: F401  (registers the envs)
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.ctdl import CTDL
-from sb3_ctd.envs.core import Maze
+from sb3_ctd.maze.core import Maze
 from sb3_ctd.obl import OBL
 
 N_SENDER_CELLS = 24  # SPBMaze: 3 x 8

@@ -9,10 +9,10 @@ import pytest
 from gymnasium import spaces
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import HINT_DOWN, LEFT, NOOP, RIGHT, UP
 from sb3_ctd.envs.parallel import PBMazeParallelEnv
 from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import HINT_DOWN, LEFT, NOOP, RIGHT, UP
 
 AGENTS = ["sender", "receiver"]
 CONFIGS = {

@@ -10,8 +10,8 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.envs.core import LEFT, NOOP, RIGHT
 from sb3_ctd.envs.pbmaze import PBMazeEnv, Position, StepInfo
+from sb3_ctd.maze.core import LEFT, NOOP, RIGHT
 
 
 def step_info() -> StepInfo:

@@ -13,10 +13,10 @@ from gymnasium import spaces
 from pettingzoo.test import parallel_api_test
 from stable_baselines3 import PPO
 
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import LEFT, NOOP, RIGHT
 from sb3_ctd.envs.parallel import PBMazeParallelEnv
 from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import LEFT, NOOP, RIGHT
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pettingzoo_supersuit_ppo.py"
 CONFIGS = {"spb": PBMazeConfig.spbmaze(), "mpb": PBMazeConfig.mpbmaze(noise=0.3)}

@@ -1,4 +1,5 @@
-"""One cache of derived tables per Maze (``maze.tables``), read by the env, the belief and the MI."""
+"""One cache of each derived table per Maze (``maze.tables``, ``mi_rewards``, ``belief_tables``),
+read by the env, the belief and the MI."""
 
 from __future__ import annotations
 
@@ -8,11 +9,11 @@ import weakref
 import numpy as np
 import pytest
 
-from sb3_ctd import belief as bl
-from sb3_ctd.envs.config import Booth, PBMazeConfig
-from sb3_ctd.envs.core import HINT_UP, LEFT, NOOP, RIGHT, Maze, MazeTables
 from sb3_ctd.envs.pbmaze import PBMazeEnv
-from sb3_ctd.mi import mi_heatmap, mi_reward_table
+from sb3_ctd.maze import belief as bl
+from sb3_ctd.maze.config import Booth, PBMazeConfig
+from sb3_ctd.maze.core import HINT_UP, LEFT, NOOP, RIGHT, Maze, MazeTables
+from sb3_ctd.maze.mi import mi_heatmap, mi_reward_table, mi_rewards
 
 NOISY = PBMazeConfig.spbmaze(booths=(Booth((7, 1), noise=0.3), Booth((5, 0), cost=0.2, name="alcove")))
 
@@ -28,18 +29,20 @@ def test_tables_are_built_on_first_use_once_per_maze():
     assert "tables" not in vars(maze)  # nothing is computed until asked for
     tables = maze.tables
     assert isinstance(tables, MazeTables) and maze.tables is tables
-    assert not {"token_probabilities", "mi_reward", "belief"} & set(vars(tables))
-    assert tables.mi_reward is tables.mi_reward and tables.belief is tables.belief
+    assert "token_probabilities" not in vars(tables)
+    assert tables.token_probabilities is tables.token_probabilities
+    assert mi_rewards(maze) is mi_rewards(maze) and bl.belief_tables(maze) is bl.belief_tables(maze)
     other = Maze.from_config(NOISY)
-    assert other.tables is not tables and other.tables.mi_reward is not tables.mi_reward
+    assert other.tables is not tables and mi_rewards(other) is not mi_rewards(maze)
+    assert bl.belief_tables(other) is not bl.belief_tables(maze)
 
 
 def test_tables_hold_what_the_pure_functions_compute_and_are_read_only():
     maze = Maze.from_config(NOISY)
     tables = maze.tables
-    np.testing.assert_array_equal(tables.mi_reward, mi_reward_table(maze))
+    np.testing.assert_array_equal(mi_rewards(maze), mi_reward_table(maze))
     np.testing.assert_array_equal(tables.token_probabilities, maze.token_probabilities(*all_cells(maze)))
-    for array in (tables.mi_reward, tables.token_probabilities, tables.belief.sender_transition):
+    for array in (mi_rewards(maze), tables.token_probabilities, bl.belief_tables(maze).sender_transition):
         with pytest.raises(ValueError, match="read-only"):
             array[(0,) * array.ndim] = 1.0
 
@@ -51,13 +54,12 @@ def test_the_env_the_belief_and_the_heat_map_read_the_maze_tables():
     state = env.maze_state
     *_, info = env.step((HINT_UP, LEFT))
     s, r = int(state.sender), int(state.receiver)
-    assert info["mi"] == maze.tables.mi_reward[s, r]
+    assert info["mi"] == mi_rewards(maze)[s, r]
     np.testing.assert_array_equal(info["mi_table"], maze.tables.token_probabilities[s, r])
     # the info holds its own copy (users may keep or change it), the cache stays untouched
     assert not np.shares_memory(info["mi_table"], maze.tables.token_probabilities)
-    assert bl.belief_tables(maze) is maze.tables.belief
     heat = mi_heatmap(NOISY)
-    best = maze.tables.mi_reward.max(axis=1).reshape(maze.sender_floor.shape)
+    best = mi_rewards(maze).max(axis=1).reshape(maze.sender_floor.shape)
     np.testing.assert_array_equal(heat[maze.sender_floor], best[maze.sender_floor])
 
 
@@ -73,7 +75,7 @@ def test_redrawn_decoy_layouts_read_their_own_tables_and_free_them():
     walk = [(RIGHT, NOOP)] * 3
     for action in walk:
         *_, info = env.step(action)
-    assert info["mi"] == env.maze.tables.mi_reward[env.maze.sender_cell(6, 1), env.maze.receiver_start]
+    assert info["mi"] == mi_rewards(env.maze)[env.maze.sender_cell(6, 1), env.maze.receiver_start]
     gone = weakref.ref(first)
     del first
     gc.collect()

@@ -14,10 +14,10 @@ from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.envs.wrappers import JointActionWrapper, MIRewardWrapper, SingleAgentView, as_action
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT
 
 
 def spbmaze() -> gym.Env:

@@ -51,13 +51,13 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import obs_as_tensor, safe_mean, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_ctd.belief import sample_categorical
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeCollector, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.docs import with_inherited_parameters
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
 from sb3_ctd.common.targets import masked_mean, n_step_returns
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import Maze
+from sb3_ctd.maze.belief import sample_categorical
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import Maze
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="RecurrentMultiAgentAlgorithm")
 

@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from tqdm import tqdm
 
 from sb3_ctd.common.evaluation import evaluate, flatten_metrics
-from sb3_ctd.envs.core import ACTION_NAMES, N_ACTIONS
+from sb3_ctd.maze.core import ACTION_NAMES, N_ACTIONS
 
 if TYPE_CHECKING:
     from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm

@@ -24,7 +24,7 @@ from stable_baselines3.common.save_util import save_to_pkl
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, check_non_negative
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_ctd.common.policies import AGENTS, CNetOutput, hints_from_messages
-from sb3_ctd.envs.core import DOWN, UP, Maze
+from sb3_ctd.maze.core import DOWN, UP, Maze
 
 
 def dru(messages: th.Tensor, sigma: float, scale: float = 1.0, training: bool = True) -> th.Tensor:

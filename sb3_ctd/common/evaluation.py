@@ -17,8 +17,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import ACTION_NAMES, ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import ACTION_NAMES, ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze
 
 
 class RecurrentPredictor(Protocol):

@@ -8,7 +8,7 @@ import numpy as np
 
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
 from sb3_ctd.common.buffers import FieldSpec
-from sb3_ctd.envs.core import ACTION_TOKEN, GOAL_NAMES, MazeState
+from sb3_ctd.maze.core import ACTION_TOKEN, GOAL_NAMES, MazeState
 
 
 class GlobalStateAlgorithm(RecurrentMultiAgentAlgorithm):

@@ -19,10 +19,10 @@ from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext, check
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.policies import AGENTS, CNetOutput
 from sb3_ctd.common.targets import masked_mean, n_step_returns
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import N_ACTIONS
 from sb3_ctd.envs.wrappers import MIRewardWrapper
-from sb3_ctd.mi import mutual_information_torch
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import N_ACTIONS
+from sb3_ctd.maze.mi import mutual_information_torch
 
 
 class MIShapingAlgorithm(RecurrentMultiAgentAlgorithm):

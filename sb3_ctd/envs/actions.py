@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_ctd.envs.core import N_ACTIONS
+from sb3_ctd.maze.core import N_ACTIONS
 
 
 def _integral(value: Any, n: int, name: str, shapes: tuple[tuple[int, ...], ...]) -> int:

@@ -1,6 +1,6 @@
 """PBMazeEnv: the phone-booth maze as one centrally controlled Gymnasium environment.
 
-The env steps the compiled tables of :class:`~sb3_ctd.envs.core.Maze` with Python scalars (numpy
+The env steps the compiled tables of :class:`~sb3_ctd.maze.core.Maze` with Python scalars (numpy
 indexing costs more than the step itself); the tables are the same ones the batched core, the MI
 and the belief use, and a test checks the scalar step against ``Maze.step`` on every state.
 """
@@ -15,8 +15,9 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_ctd.envs.actions import as_joint_action
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze, MazeState
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze, MazeState
+from sb3_ctd.maze.mi import mi_rewards
 
 
 class Position(NamedTuple):
@@ -109,7 +110,7 @@ class PBMazeEnv(gym.Env):
         self._action_token = ACTION_TOKEN.tolist()
         self._sender_obs = maze.sender_observation(np.arange(n_s)[:, None], np.arange(2)[None, :])
         self._receiver_obs = maze.receiver_observation(np.arange(n_r)[:, None], np.array([-1, 0, 1])[None, :])
-        self._mi = maze.tables.mi_reward.tolist()
+        self._mi = mi_rewards(maze).tolist()
         tables = maze.tables.token_probabilities  # read-only: each step hands out a copy
         self._mi_table = [[tables[s, r] for r in range(n_r)] for s in range(n_s)]
         self._sender_xy = [Position(*maze.sender_xy(c)) for c in range(n_s)]

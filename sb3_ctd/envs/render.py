@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_ctd.envs.config import ROWS
-from sb3_ctd.envs.core import GOAL_NAMES, GOAL_UP, Maze, MazeState
+from sb3_ctd.maze.config import ROWS
+from sb3_ctd.maze.core import GOAL_NAMES, GOAL_UP, Maze, MazeState
 
 # cell kinds
 _WALL, _FLOOR, _BOOTH, _DECOY, _RBOOTH, _EXIT_UP, _EXIT_DOWN = range(7)

@@ -21,7 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_ctd.envs.actions import as_action
-from sb3_ctd.envs.core import N_ACTIONS
+from sb3_ctd.maze.core import N_ACTIONS
 
 AGENTS = ("sender", "receiver")
 

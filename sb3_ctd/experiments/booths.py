@@ -36,7 +36,6 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_ctd.envs.config import BOOTH_COST_PER, PBMazeConfig
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
@@ -47,6 +46,7 @@ from sb3_ctd.experiments.runner import (
     run_jobs,
     write_results,
 )
+from sb3_ctd.maze.config import BOOTH_COST_PER, PBMazeConfig
 
 ENV_ID = "sb3_ctd/MPBMaze-v0"
 REWARDS = {"task": "obl", "IR": "obl_ir", "MI": "ctdl"}

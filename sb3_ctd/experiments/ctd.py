@@ -18,8 +18,6 @@ from typing import Any
 import numpy as np
 
 from sb3_ctd import registry
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import Maze
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
@@ -31,6 +29,8 @@ from sb3_ctd.experiments.runner import (
     run_jobs,
     write_results,
 )
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import Maze
 from sb3_ctd.training import SettingsError
 
 ENV_ID = "sb3_ctd/SPBMaze-v0"

@@ -21,7 +21,6 @@ import numpy as np
 
 from sb3_ctd import registry
 from sb3_ctd.common.base import read_saved_data
-from sb3_ctd.envs.config import PBMazeConfig
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
@@ -33,6 +32,7 @@ from sb3_ctd.experiments.runner import (
     run_jobs,
     write_results,
 )
+from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.training import SettingsError
 
 ENV_ID = "sb3_ctd/SPBMaze-v0"

@@ -1,7 +1,7 @@
 """The paper's MI heat map (its figure of SPBMaze and MPBMaze): MI reward per sender cell.
 
 For each sender cell the value is the largest MI reward (bits, uniform ``p(a)``) over the
-receiver's cells, from :func:`sb3_ctd.mi.mi_heatmap`. Walls are drawn in the wall colour, the
+receiver's cells, from :func:`sb3_ctd.maze.mi.mi_heatmap`. Walls are drawn in the wall colour, the
 sender's start is outlined green, functional booths cyan (costly ones purple, as in the paper) and
 decoys dotted blue; the legend names each. The noise-0.5 booth
 shows the exact 0.45 bits; the paper prints 0.59 there, which no exact drop model gives.
@@ -28,8 +28,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from sb3_ctd import __version__
-from sb3_ctd.envs.config import Cell, PBMazeConfig
-from sb3_ctd.mi import mi_heatmap
+from sb3_ctd.maze.config import Cell, PBMazeConfig
+from sb3_ctd.maze.mi import mi_heatmap
 
 _WALL_COLOUR = "#3c3c3c"
 _START_COLOUR = "#2ca02c"

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import ACTION_NAMES, GOAL_NAMES, NOOP, Maze
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.experiments import ctd, plotting
 from sb3_ctd.experiments.runner import figure_title, run_jobs, write_results
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import ACTION_NAMES, GOAL_NAMES, NOOP, Maze
 from sb3_ctd.registry import load_model
 
 DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "obl_ir", "qmix", "maa2c", "si")

@@ -12,8 +12,8 @@ from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.global_state import GlobalStateAlgorithm
 from sb3_ctd.common.policies import AGENTS, CNetOutput
 from sb3_ctd.common.targets import masked_mean, n_step_returns
-from sb3_ctd.envs.core import Maze
 from sb3_ctd.maa2c.policies import MAA2CPolicy
+from sb3_ctd.maze.core import Maze
 
 
 class OnPolicyEpisodeBuffer(EpisodeReplayBuffer):

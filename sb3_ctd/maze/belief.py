@@ -52,7 +52,7 @@ one decoy layout (decoys change the sender's walls): with ``reinit_decoys`` pass
 ``Maze``. Beliefs are needed for the non-terminal steps only; the filters are exact up to and
 including the final observation. Everything is numpy, batched over arbitrary leading dimensions
 (one Python loop over time for whole episodes), and the kernels are kept in the maze's
-``tables`` (:class:`~sb3_ctd.envs.core.MazeTables`), one set per ``Maze`` object.
+``tables`` (:class:`~sb3_ctd.maze.core.MazeTables`), one set per ``Maze`` object.
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_ctd.envs.core import ACTION_TOKEN, N_ACTIONS, Maze, MazeState
+from sb3_ctd.maze.core import ACTION_TOKEN, N_ACTIONS, Maze, MazeState, per_maze
 
 #: Column of a token value in the core's token order ``TOKEN_VALUES = (0, -1, +1)``, indexed by token + 1.
 _TOKEN_COLUMN = np.array([1, 0, 2])
@@ -84,9 +84,10 @@ class BeliefTables:
     receiver_pairs: np.ndarray  # float [limit + 1, nR, nR]: p(R_{t-1}, R_t | alive at t); row 0 unused
 
 
+@per_maze
 def belief_tables(maze: Maze) -> BeliefTables:
-    """The kernels the filters use: the maze's cached ``tables.belief`` (compiled on first use)."""
-    return maze.tables.belief
+    """The kernels the filters use: :func:`compile_belief_tables`, once per maze."""
+    return compile_belief_tables(maze)
 
 
 def _one_hot_next(next_table: np.ndarray) -> np.ndarray:

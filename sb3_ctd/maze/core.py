@@ -1,6 +1,6 @@
 """The one source of truth for PBMaze's dynamics: pure, batched numpy.
 
-A :class:`Maze` is compiled once from a :class:`~sb3_ctd.envs.config.PBMazeConfig`. Its tables are
+A :class:`Maze` is compiled once from a :class:`~sb3_ctd.maze.config.PBMazeConfig`. Its tables are
 derived from three primitives — :func:`move` (walls), the delivery probability (the channel) and the
 reward terms — so that the Gymnasium env, the PettingZoo env, the exact MI and the OBL belief all
 step the very same maze. States are struct-of-arrays (:class:`MazeState`) of cell indices, so one
@@ -12,17 +12,16 @@ Cells are indexed row-major in each room: ``sender cell = y * sender_length + x`
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+import weakref
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
-from sb3_ctd.envs.config import CORRIDOR, ROWS, Cell, PBMazeConfig
-
-if TYPE_CHECKING:
-    from sb3_ctd.belief import BeliefTables
+from sb3_ctd.maze.config import CORRIDOR, ROWS, Cell, PBMazeConfig
 
 ACTION_NAMES = ("LEFT", "RIGHT", "UP", "DOWN", "NO-OP", "HINT-UP", "HINT-DOWN")
 LEFT, RIGHT, UP, DOWN, NOOP, HINT_UP, HINT_DOWN = range(7)
@@ -84,14 +83,13 @@ def _mask(length: int, cells: list[Cell] | tuple[Cell, ...]) -> np.ndarray:
 
 
 class MazeTables:
-    """The tables derived from one :class:`Maze`, each computed on first use and then kept.
+    """The core's derived tables of one :class:`Maze`, each computed on first use and then kept.
 
-    The env, the learners and the belief all need the same facts about a maze (the MI reward of
-    every state, ``p(token | sender action)`` of every state, the pi_0 belief kernels). Reading
-    them here, from ``maze.tables``, computes each once per maze and keeps every consumer on the
-    same numbers; the cache lives and dies with its maze, so a redrawn decoy layout never reads
-    another layout's tables. The pure functions of :mod:`sb3_ctd.mi` and :mod:`sb3_ctd.belief`
-    do the computing. All arrays are read-only.
+    Only what the dynamics themselves define lives here (``p(token | sender action)`` of every
+    state); the MI reward (:func:`sb3_ctd.maze.mi.mi_rewards`) and the pi_0 belief kernels
+    (:func:`sb3_ctd.maze.belief.belief_tables`) are kept per maze by their own modules. The cache
+    lives and dies with its maze, so a redrawn decoy layout never reads another layout's tables.
+    All arrays are read-only.
     """
 
     def __init__(self, maze: Maze) -> None:
@@ -104,34 +102,38 @@ class MazeTables:
         cells = np.broadcast_arrays(
             np.arange(maze.n_sender_cells)[:, None], np.arange(maze.n_receiver_cells)[None, :]
         )
-        return _read_only(maze.token_probabilities(*cells))
-
-    @cached_property
-    def mi_reward(self) -> np.ndarray:
-        """The MI reward (bits, uniform p(a)) of every state, ``[nS, nR]`` (``mi.mi_reward_table``)."""
-        from sb3_ctd.mi import mi_reward_table  # mi.py imports this module
-
-        return _read_only(mi_reward_table(self._maze))
-
-    @cached_property
-    def belief(self) -> BeliefTables:
-        """The pi_0 belief kernels (:func:`sb3_ctd.belief.compile_belief_tables`)."""
-        from sb3_ctd.belief import compile_belief_tables  # belief.py imports this module
-
-        return compile_belief_tables(self._maze)
+        return read_only(maze.token_probabilities(*cells))
 
 
-def _read_only(array: np.ndarray) -> np.ndarray:
+def read_only(array: np.ndarray) -> np.ndarray:
+    """``array``, marked read-only (a cached table is shared by every reader)."""
     array.setflags(write=False)
     return array
+
+
+_T = TypeVar("_T")
+
+
+def per_maze(compute: Callable[[Maze], _T]) -> Callable[[Maze], _T]:
+    """``compute``, memoised per :class:`Maze` object (weakly: an entry goes with its maze), so that
+    every reader of one maze (the env, the learners, the belief) shares one computed table."""
+    memo: weakref.WeakKeyDictionary[Maze, _T] = weakref.WeakKeyDictionary()
+
+    @functools.wraps(compute)
+    def cached(maze: Maze) -> _T:
+        if maze not in memo:
+            memo[maze] = compute(maze)
+        return memo[maze]
+
+    return cached
 
 
 @dataclass(frozen=True, eq=False)
 class Maze:
     """Compiled tables of one PBMaze layout (one decoy layout; see :meth:`with_decoys`).
 
-    The tables below are built eagerly (the dynamics need them all); the derived ones (MI, token
-    probabilities, belief kernels) are built on demand in :attr:`tables`.
+    The tables below are built eagerly (the dynamics need them all); the token probabilities are
+    built on demand in :attr:`tables`.
     """
 
     config: PBMazeConfig

@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from sb3_ctd.envs.config import PBMazeConfig
-from sb3_ctd.envs.core import N_ACTIONS, Maze
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import N_ACTIONS, Maze, per_maze, read_only
 
 _TINY = 1e-12
 
@@ -53,16 +53,22 @@ def state_mi(maze: Maze, sender: np.ndarray, receiver: np.ndarray) -> np.ndarray
 def mi_reward_table(maze: Maze) -> np.ndarray:
     """MI reward of every state, shape ``(n_sender_cells, n_receiver_cells)``.
 
-    Computes afresh; readers of a maze use its cached copy, ``maze.tables.mi_reward``.
+    Computes afresh; readers of a maze use its cached copy, :func:`mi_rewards`.
     """
     s = np.arange(maze.n_sender_cells)[:, None]
     r = np.arange(maze.n_receiver_cells)[None, :]
     return state_mi(maze, *np.broadcast_arrays(s, r))
 
 
+@per_maze
+def mi_rewards(maze: Maze) -> np.ndarray:
+    """:func:`mi_reward_table` of ``maze``, computed once per maze and read-only."""
+    return read_only(mi_reward_table(maze))
+
+
 def mi_heatmap(config: PBMazeConfig) -> np.ndarray:
     """The paper's heat map: for each sender cell ``[y, x]``, the largest MI reward over the
     receiver's cells; NaN on the sender's walls."""
     maze = Maze.from_config(config)
-    best = maze.tables.mi_reward.max(axis=1).reshape(maze.sender_floor.shape)
+    best = mi_rewards(maze).max(axis=1).reshape(maze.sender_floor.shape)
     return np.where(maze.sender_floor, best, np.nan)

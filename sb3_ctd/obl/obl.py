@@ -1,4 +1,4 @@
-"""OBL: off-belief learning with the exact pi_0 belief of :mod:`sb3_ctd.belief`."""
+"""OBL: off-belief learning with the exact pi_0 belief of :mod:`sb3_ctd.maze.belief`."""
 
 from __future__ import annotations
 
@@ -7,17 +7,18 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 
-from sb3_ctd.belief import (
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
+from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
+from sb3_ctd.common.policies import AGENTS, CNet
+from sb3_ctd.maze.belief import (
     fictitious_states_for_receiver,
     fictitious_states_for_sender,
     receiver_belief_init,
     receiver_belief_step,
     sample_categorical,
 )
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
-from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
-from sb3_ctd.common.policies import AGENTS, CNet
-from sb3_ctd.envs.core import Maze, MazeState
+from sb3_ctd.maze.core import Maze, MazeState
+from sb3_ctd.maze.mi import mi_rewards
 
 
 class OBL(RecurrentMultiAgentAlgorithm):
@@ -165,7 +166,7 @@ class OBL(RecurrentMultiAgentAlgorithm):
             q, _ = self._agent_step(j, obs, state)
             drawn = self._sample(q)
             actions[j][j], actions[1 - j][j] = drawn[:n], drawn[n:]
-        mi = maze.tables.mi_reward
+        mi = mi_rewards(maze)
         extras: dict[str, np.ndarray] = {}
         for k, learner in enumerate(AGENTS):
             second = maze.step(first[k].state, actions[k][0], actions[k][1], self._rng.random(n))

@@ -11,8 +11,8 @@ from sb3_ctd.common.base import StepContext, check_non_negative
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.policies import CNet
 from sb3_ctd.common.targets import n_step_returns
-from sb3_ctd.envs.core import ACTION_TOKEN, TOKEN_VALUES
 from sb3_ctd.iql.iql import IQL
+from sb3_ctd.maze.core import ACTION_TOKEN, TOKEN_VALUES
 
 #: Column of each token value in ``mi_table``: 0 -> 0, -1 -> 1, +1 -> 2.
 _TOKEN_COLUMN = {value: column for column, value in enumerate(TOKEN_VALUES)}
