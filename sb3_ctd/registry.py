@@ -25,8 +25,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, _saved_algorithm, read_saved_data
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.evaluation import maze_config
+from sb3_ctd.common.save_util import read_saved_data, saved_algorithm
 from sb3_ctd.ctdl import CTDL
 from sb3_ctd.ctdul import CTDUL
 from sb3_ctd.dial import DIAL
@@ -286,5 +287,5 @@ def load_model(path: str | Path, env: VecEnv | gym.Env | None = None) -> Recurre
         raise ValueError(f"{path}: not a readable SB3 model file ({error})") from error
     name = data.get("_algorithm")
     if not isinstance(name, str):
-        raise ValueError(f"{path}: a {_saved_algorithm(path)} model, not an sb3-ctd model")
+        raise ValueError(f"{path}: a {saved_algorithm(path)} model, not an sb3-ctd model")
     return algorithm_class(name).load(path, env=env, device="cpu")

@@ -32,7 +32,6 @@ callbacks run, so a callback that stops training leaves a state that resumes exa
 from __future__ import annotations
 
 import io
-import json
 import pathlib
 import pickle
 import sys
@@ -54,6 +53,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeCollector, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.docs import with_inherited_parameters
 from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
+from sb3_ctd.common.save_util import saved_algorithm
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.maze.belief import sample_categorical
 from sb3_ctd.maze.config import PBMazeConfig
@@ -715,7 +715,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         **kwargs,
     ) -> SelfAlgorithm:
         """SB3's ``load`` with clear errors for a corrupt file or one of another algorithm."""
-        saved = _saved_algorithm(path)
+        saved = saved_algorithm(path)
         if saved is not None and saved != cls.__name__:
             raise ValueError(f"{path}: a {saved} model, not a {cls.__name__} model")
         try:
@@ -736,38 +736,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         if saved != cls.__name__:
             raise ValueError(f"{path}: a {saved or 'non-sb3-ctd'} model, not a {cls.__name__} model")
         return model
-
-
-def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
-    """The JSON ``data`` of an SB3 model zip, read without building anything. Raises the zip's or
-    the JSON's own error (``OSError``, ``zipfile.BadZipFile``, ``KeyError``, ``ValueError``)."""
-    with zipfile.ZipFile(path) as archive:
-        data = json.loads(archive.read("data"))
-    if not isinstance(data, dict):
-        raise ValueError("its data is not a JSON object")
-    return data
-
-
-def _saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
-    """The algorithm class recorded in a model file (read before SB3 builds anything); for an SB3
-    file without one, the algorithm its policy's module names (``stable_baselines3.dqn.policies``:
-    ``DQN``), else ``"non-sb3-ctd"``; None when ``path`` is not a file path or not a readable zip
-    (SB3's own load then reports it)."""
-    if not isinstance(path, str | pathlib.Path):
-        return None
-    try:
-        data = read_saved_data(path)
-    except (OSError, zipfile.BadZipFile, KeyError, ValueError):
-        return None
-    name = data.get("_algorithm")
-    if isinstance(name, str):
-        return name
-    policy = data.get("policy_class")
-    parts = str(policy.get("__module__", "")).split(".") if isinstance(policy, dict) else []
-    # SB3 and sb3-contrib keep each algorithm's policies in <package>.<algorithm>.policies
-    if len(parts) == 3 and parts[2] == "policies" and parts[1] != "common":
-        return parts[1].upper()
-    return "non-sb3-ctd"
 
 
 def _check_positive(**values: float) -> None:

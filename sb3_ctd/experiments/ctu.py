@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from sb3_ctd import registry
-from sb3_ctd.common.base import read_saved_data
+from sb3_ctd.common.save_util import read_saved_data
 from sb3_ctd.experiments import plotting
 from sb3_ctd.experiments.runner import (
     TrainJob,
