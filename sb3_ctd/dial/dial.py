@@ -1,9 +1,223 @@
-"""DIAL on independent recurrent Q-learning: IQL's updates plus DIAL's over delivered episodes."""
+"""DIAL (Foerster et al. 2016) over PBMaze's channel, as a part any recurrent learner can take on.
+
+The channel only carries a message on the steps where it is live (the sender hints from a
+functional booth while the receiver stands on its own), so, as in the paper, DIAL keeps a second
+replay of the episodes in which a message was delivered, with a per-step ``message_delivered``
+flag. Its update unrolls the sender first, then the receiver on the stored observations with the
+token of each step after a flagged one replaced by the sender's live message through the DRU,
+``2 * sigmoid(scale * m + N(0, sigma)) - 1`` (in (-1, 1), the token's range): the receiver's TD
+error then trains the sender's message head through that input, and only through flagged steps.
+At execution the message is discretised: where the sender's Q-head picks a hint, the hint sent is
+HINT-DOWN (token +1) if ``m > 0``, else HINT-UP (token -1).
+"""
 
 from __future__ import annotations
 
-from sb3_ctd.common.dial import DIALAlgorithm
+import io
+import pathlib
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.save_util import save_to_pkl
+
+from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.common.validation import check_non_negative
+from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer
+from sb3_ctd.common.cnet import CNetOutput, hints_from_messages
 from sb3_ctd.iql.iql import IQL
+from sb3_ctd.maze.core import AGENTS, DOWN, UP, Maze
+
+
+def dru(messages: th.Tensor, sigma: float, scale: float = 1.0, training: bool = True) -> th.Tensor:
+    """DIAL's discretise/regularise unit mapped to the token's range: ``2 sigmoid(scale m + noise) - 1``
+    with Gaussian noise of std ``sigma`` in training, the sign of ``m`` (+-1) at execution."""
+    if not training:
+        return th.where(messages > 0, 1.0, -1.0).to(messages.dtype)
+    noise = th.randn_like(messages) * sigma if sigma else 0.0
+    return 2.0 * th.sigmoid(scale * messages + noise) - 1.0
+
+
+def with_live_tokens(receiver_obs: th.Tensor, delivered: th.Tensor, tokens: th.Tensor) -> th.Tensor:
+    """The receiver's observations ``(B, T + 1, d)`` whose token (the last entry) at step t + 1 is
+    ``tokens[:, t]`` wherever ``delivered[:, t]``, differentiably; other entries unchanged."""
+    stored = receiver_obs[:, 1:, -1]
+    live = th.where(delivered, tokens, stored)
+    token = th.cat([receiver_obs[:, :1, -1], live], dim=1)
+    return th.cat([receiver_obs[..., :-1], token.unsqueeze(-1)], dim=-1)
+
+
+def mirrored_exits(maze: Maze, batch: EpisodeBatch) -> EpisodeBatch | None:
+    """The episodes of ``batch`` that ended with the receiver stepping from the junction into an
+    exit, relabelled with the other goal and the other exit, or None when there are none.
+
+    The receiver's observations never show the goal, and every reward but the exit's is decided
+    by positions, so such an episode is also a true episode of the other goal in which the
+    receiver took the other exit, with the same reward (correct stays correct): only the sender's
+    goal bits, the receiver's last action and the cell its final observation shows change. The
+    tokens it heard are replaced by the sender's live messages in DIAL's unroll anyway. The
+    relabelled batch is not from a replay (``indices`` None): its target outputs are computed.
+    """
+    length = maze.config.receiver_length
+    up, down = maze.receiver_cell(length, 0), maze.receiver_cell(length, 2)
+    junction = maze.receiver_cell(length, 1)
+    cells = maze.n_receiver_cells
+    rows = th.arange(len(batch.lengths), device=batch.lengths.device)
+    last = batch.lengths - 1
+    receiver = batch.observations[AGENTS[1]]
+    at_junction = receiver[rows, last, 2 * cells + junction] == 1
+    action = batch.actions[rows, last, 1]
+    exits = batch.terminated[rows, last] & at_junction & ((action == UP) | (action == DOWN))
+    if not exits.any():
+        return None
+    keep = exits.nonzero().squeeze(1)
+    pick = lambda t: t[keep]  # noqa: E731
+    sender = pick(batch.observations[AGENTS[0]]).clone()
+    goal = 3 * maze.n_sender_cells
+    sender[..., goal : goal + 2] = sender[..., goal : goal + 2].flip(-1)
+    receiver = pick(receiver).clone()
+    final = pick(batch.lengths)
+    k = th.arange(len(keep), device=keep.device)
+    agent = receiver[k, final, 2 * cells :]  # the final observation's agent cells (and the token)
+    agent[:, [up, down]] = agent[:, [down, up]]
+    receiver[k, final, 2 * cells :] = agent
+    actions = pick(batch.actions).clone()
+    actions[k, final - 1, 1] = UP + DOWN - actions[k, final - 1, 1]
+    return EpisodeBatch(
+        observations={AGENTS[0]: sender, AGENTS[1]: receiver},
+        actions=actions,
+        rewards=pick(batch.rewards),
+        dones=pick(batch.dones),
+        terminated=pick(batch.terminated),
+        mask=pick(batch.mask),
+        extras={name: pick(value) for name, value in batch.extras.items()},
+        lengths=final,
+        indices=None,
+    )
+
+
+class DIALAlgorithm(RecurrentQAlgorithm):
+    """Adds DIAL's replay of delivered episodes, its update and its discretised hints.
+
+    :param dial_buffer_size: capacity of DIAL's replay in transitions (whole episodes in which at
+        least one message was delivered).
+    :param dial_batch_size: episodes per DIAL update (one with every gradient update).
+    :param dru_sigma: std of the DRU's training noise (the paper does not give it; 0.5 with
+        ``message_scale=5`` is what the utilization results in ``docs/results.md`` were measured
+        with).
+    :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
+        small message move the receiver's input further, so a goal-dependent message forms from
+        messages near 0).
+    :param mirror_exits: DIAL also learns from each replayed episode that ended with the receiver
+        stepping from the junction into an exit, relabelled through the simulator with the other
+        goal and the other exit (:func:`mirrored_exits`): the same reward, the sender's message
+        recomputed for the other goal. It shows the receiver the exit it has not tried after the
+        other message, and doubles the contrast between the goals' messages.
+    """
+
+    def __init__(
+        self,
+        policy,
+        env,
+        dial_buffer_size: int = 10_000,
+        dial_batch_size: int = 32,
+        dru_sigma: float = 0.5,
+        message_scale: float = 5.0,
+        mirror_exits: bool = False,
+        **kwargs: Any,
+    ):
+        if dial_buffer_size <= 0 or dial_batch_size <= 0:
+            raise ValueError(
+                f"dial_buffer_size and dial_batch_size must be > 0, got {dial_buffer_size}, {dial_batch_size}"
+            )
+        check_non_negative(dru_sigma=dru_sigma, message_scale=message_scale)
+        self.dial_buffer_size = dial_buffer_size
+        self.dial_batch_size = dial_batch_size
+        self.dru_sigma = float(dru_sigma)
+        self.message_scale = float(message_scale)
+        self.mirror_exits = bool(mirror_exits)
+        super().__init__(policy, env, **kwargs)
+
+    @property
+    def dial_active(self) -> bool:
+        """Whether DIAL's updates and discretised hints are on (always here; CTDUL: after discovery)."""
+        return True
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.dial_replay_buffer = EpisodeReplayBuffer(
+            self.dial_buffer_size,
+            self.replay_buffer.max_length,
+            {a: self.replay_buffer.fields[f"obs/{a}"][0][0] for a in AGENTS},
+            {name: self.replay_buffer.fields[name] for name in self.replay_buffer.extra_names},
+            self.device,
+        )
+        self.policy.message_hints = self.dial_active
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "dial_replay_buffer"]
+
+    def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
+        super()._store_episode(episode)
+        if episode["message_delivered"].any():
+            self.dial_replay_buffer.add(episode)
+
+    def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
+        actions = super()._env_actions(actions, messages)
+        if not self.dial_active:
+            return actions
+        actions = actions.copy()
+        actions[:, 0] = hints_from_messages(actions[:, 0], messages[AGENTS[0]].cpu().numpy())
+        return actions
+
+    def _dial_unroll(self, batch: EpisodeBatch) -> dict[str, CNetOutput]:
+        """The sender's unroll, then the receiver's with the sender's DRU messages as its tokens
+        after every delivered step."""
+        sender = self._unroll(batch, AGENTS[0])
+        tokens = dru(sender.message[:, :-1], self.dru_sigma, self.message_scale)
+        delivered = batch.extras["message_delivered"] & batch.mask
+        observations = with_live_tokens(batch.observations[AGENTS[1]], delivered, tokens)
+        return {AGENTS[0]: sender, AGENTS[1]: self._unroll(batch, AGENTS[1], observations)}
+
+    def _dial_losses(self) -> dict[str, th.Tensor]:
+        """Both agents' TD losses on a batch of DIAL's replay, the receiver fed live messages."""
+        if not self.dial_active or len(self.dial_replay_buffer) == 0:
+            return {}
+        batch = self.dial_replay_buffer.sample(self.dial_batch_size, self._rng)
+        losses = self._td_losses(batch, self._dial_unroll(batch), self.dial_replay_buffer)
+        losses = {f"dial_{name}": loss for name, loss in losses.items()}
+        return {**losses, **self._mirror_losses(batch)} if self.mirror_exits else losses
+
+    def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
+        return {**super()._losses(batch, online), **self._dial_losses()}
+
+    def _mirror_losses(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
+        """The receiver's TD loss on the mirrored exits of ``batch`` (through the live messages)."""
+        mirrored = mirrored_exits(self.maze, batch)
+        if mirrored is None:
+            return {}
+        loss = self._td_losses(mirrored, self._dial_unroll(mirrored), self.dial_replay_buffer)
+        return {"dial_mirror_receiver_td_loss": loss[f"{AGENTS[1]}_td_loss"]}
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """Both replays, DIAL's beside the main one (``replay.pkl`` -> ``replay.dial.pkl``)."""
+        super().save_replay_buffer(path)
+        save_to_pkl(_dial_path(path), self.dial_replay_buffer, self.verbose)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        super().load_replay_buffer(path)
+        self.dial_replay_buffer = self._read_replay(_dial_path(path))
+
+    def set_parameters(self, load_path_or_dict, exact_match: bool = True, device="auto") -> None:
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        self.dial_replay_buffer.clear_cache()
+
+
+def _dial_path(path: str | pathlib.Path | io.BufferedIOBase) -> pathlib.Path:
+    if not isinstance(path, str | pathlib.Path):
+        raise ValueError("DIAL's replays are saved beside each other: give a file path")
+    path = pathlib.Path(path)
+    return path.with_name(f"{path.stem}.dial{path.suffix or '.pkl'}")
 
 
 class DIAL(DIALAlgorithm, IQL):

@@ -15,17 +15,19 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext, check_non_negative
+from sb3_ctd.common.base import StepContext
+from sb3_ctd.common.validation import check_non_negative
+from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
-from sb3_ctd.common.policies import AGENTS, CNetOutput
+from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.envs.wrappers import MIRewardWrapper
 from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import N_ACTIONS
+from sb3_ctd.maze.core import AGENTS, N_ACTIONS
 from sb3_ctd.maze.mi import mutual_information_torch
 
 
-class MIShapingAlgorithm(RecurrentMultiAgentAlgorithm):
+class MIShapingAlgorithm(RecurrentQAlgorithm):
     """Adds the MI reward ``beta * I(A^1; O^2)`` (uniform p(a)) to every training reward, and the
     MI loss ``-kappa * I(A^1; O^2; pi_theta)`` (the sender's policy, softmax of Q over the
     temperature, differentiated through Q) with an optional entropy bonus ``alpha`` on the sender.
