@@ -9,9 +9,9 @@ import torch as th
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDUL, DIAL
-from sb3_ctd.common.dial import dru, with_live_tokens
-from sb3_ctd.common.policies import hints_from_messages
+from sb3_ctd.common.cnet import hints_from_messages
 from sb3_ctd.ctdul.ctdul import delivery_bonuses, first_deliveries
+from sb3_ctd.dial.dial import dru, with_live_tokens
 
 TINY = {"learning_starts": 50, "batch_size": 4, "dial_batch_size": 4}
 
@@ -269,7 +269,7 @@ def test_a_checkpoint_of_a_dial_model_holds_both_replays(tmp_path):
 def test_mirrored_exits_are_true_episodes_of_the_other_goal():
     """Replayed through the simulator with the other goal, the relabelled actions give exactly the
     relabelled observations and rewards."""
-    from sb3_ctd.common.dial import mirrored_exits
+    from sb3_ctd.dial.dial import mirrored_exits
     from sb3_ctd.maze.core import Maze
 
     model = filled_dial(steps=6000)

@@ -11,7 +11,8 @@ from torch import nn
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL, MIRewardWrapper, evaluate
-from sb3_ctd.common.policies import AGENTS, MlpLstmPolicy
+from sb3_ctd.common.policies import MlpLstmPolicy
+from sb3_ctd.maze.core import AGENTS
 from sb3_ctd.registry import make_env
 
 

@@ -16,8 +16,8 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import CTDL, IQL, OBL
-from sb3_ctd.common.policies import AGENTS
 from sb3_ctd.common.targets import n_step_returns
+from sb3_ctd.maze.core import AGENTS
 from sb3_ctd.registry import make_env, make_model
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
@@ -99,8 +99,8 @@ def test_a_held_exploratory_action_ends_with_its_episode():
     model.num_timesteps = 10**7  # epsilon 0.5
     q = {a: th.tensor([[0.0, 0, 0, 0, 0, 0, 9]]) for a in AGENTS}  # greedy: action 6
     model._last_episode_starts = np.array([False])
-    model._held_steps = np.array([[5, 0]])
-    model._held_actions = np.array([[2, 0]])
+    model._held_exploration.steps = np.array([[5, 0]])
+    model._held_exploration.actions = np.array([[2, 0]])
     assert model._select_actions(q)[0, 0] == 2  # held
     model._last_episode_starts = np.array([True])
     model._rng = np.random.default_rng(1)

@@ -17,7 +17,7 @@ from torch import nn
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import MAA2C
 from sb3_ctd.common.buffers import EpisodeBatch
-from sb3_ctd.common.policies import AGENTS
+from sb3_ctd.maze.core import AGENTS
 from sb3_ctd.registry import make_env, make_model
 
 
@@ -143,7 +143,7 @@ def test_updates_follow_on_policy_batches_with_the_behaviour_probabilities_store
     train = model.train
 
     def spy(gradient_steps, batch_size):
-        buffer = model.replay_buffer
+        buffer = model.rollout_buffer
         seen.append(len(buffer))
         logp = buffer.storage["behaviour_log_prob"][: len(buffer)]
         mask = np.arange(buffer.max_length + 1)[None] < buffer.lengths[: len(buffer), None]
@@ -155,7 +155,7 @@ def test_updates_follow_on_policy_batches_with_the_behaviour_probabilities_store
     model.learn(600)
     assert seen and set(seen) == {8}
     assert model._n_updates == len(seen)
-    assert len(model.replay_buffer) < 8
+    assert len(model.rollout_buffer) < 8
     assert model.policy.optimizer.param_groups[1]["lr"] == 1e-4
     # the critic's target follows every update by default
     for p, q in zip(model.policy.critic.parameters(), model.policy.critic_target.parameters(), strict=True):
@@ -233,8 +233,6 @@ def test_save_load_in_a_fresh_process_predicts_the_same(tmp_path):
         ({"critic_learning_rate": 0.0}, "critic_learning_rate"),
         ({"critic_learning_rate": "fast"}, "critic_learning_rate"),
         ({"ent_coef": -0.1}, "ent_coef"),
-        ({"buffer_size": 1000}, "buffer_size"),
-        ({"train_freq": 4}, "train_freq"),
         ({"exploration_repeat": 2.0}, "exploration_repeat"),
         ({"policy_kwargs": {"critic_hidden_size": 0}}, "critic_hidden_size"),
         ({"n_steps": 0}, "n_steps"),
@@ -243,3 +241,14 @@ def test_save_load_in_a_fresh_process_predicts_the_same(tmp_path):
 def test_bad_hyper_parameters_are_named(kwargs, match):
     with pytest.raises(ValueError, match=match):
         MAA2C("MlpLstmPolicy", spbmaze(), **kwargs)
+
+
+@pytest.mark.parametrize("name", ["buffer_size", "train_freq"])
+def test_maa2c_is_on_policy_and_has_no_replay_parameters(name):
+    """MAA2C extends the episode loop, not the Q-learning base: a replay's parameters are not its own."""
+    from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+
+    assert not issubclass(MAA2C, RecurrentQAlgorithm)
+    with pytest.raises(TypeError, match=name):
+        MAA2C("MlpLstmPolicy", spbmaze(), **{name: 4})
+    assert not hasattr(MAA2C("MlpLstmPolicy", spbmaze()), "replay_buffer")

@@ -8,7 +8,8 @@ import pytest
 import torch as th
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.common.policies import AGENTS, MlpLstmPolicy
+from sb3_ctd.common.policies import MlpLstmPolicy
+from sb3_ctd.maze.core import AGENTS
 
 # one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
 # make small LSTM updates 20x slower

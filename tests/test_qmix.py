@@ -11,8 +11,7 @@ import torch as th
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import IQL, QMIX
 from sb3_ctd.common.buffers import EpisodeBatch
-from sb3_ctd.common.policies import AGENTS
-from sb3_ctd.maze.core import MazeState
+from sb3_ctd.maze.core import AGENTS, MazeState
 from sb3_ctd.qmix import QMixer
 from sb3_ctd.registry import make_env, make_model
 

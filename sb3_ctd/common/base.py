@@ -1,4 +1,9 @@
-"""The recurrent multi-agent Q-learning base that IQL, OBL, CTDL and CTDUL extend.
+"""The recurrent multi-agent learner base: the episode loop that every learner of the package shares.
+
+:class:`RecurrentMultiAgentAlgorithm` steps the PBMaze agents' recurrent policy in lockstep over
+``n_envs`` environments, stores each finished episode whole (with per-step fields a learner asks
+for) and runs the learner's updates on episode buffers. The Q-learners add a replay and TD targets
+(:class:`~sb3_ctd.common.q_learning.RecurrentQAlgorithm`); MAA2C an on-policy batch.
 
 Each gradient update is one *joint* update of all agents: every agent's online network is
 unrolled over the sampled episodes first, then one loss hook sees all of their outputs at once
@@ -7,57 +12,54 @@ message from one agent's network fed into the other's) overrides one method, not
 optimizer, the gradient clipping and the target copies cover every module the policy lists in
 :meth:`MlpLstmPolicy.target_pairs`.
 
-Subclasses change the learner through a few hooks rather than by copying the loop:
+Hooks:
 
+- :meth:`_make_episode_buffer` builds the buffer the updates sample (a replay, an on-policy batch);
 - :meth:`_extra_fields` registers per-step fields stored with each episode;
 - :meth:`_pre_step_extras` / :meth:`_step_extras` fill them at rollout time (from the envs'
   states before the step, or from the step's ``info``);
 - :meth:`_exploit_actions` is the policy the behaviour mixes with epsilon-uniform play
   (Boltzmann here, greedy in IQL); :meth:`_env_actions` maps the chosen actions to what the envs
   are sent (DIAL's discretised hints);
-- :meth:`_rewards` is the training reward of each stored step, the team's or one agent's (the MI
-  reward in :class:`~sb3_ctd.common.mi_shaping.MIShapingAlgorithm`);
-- :meth:`_target_outputs` is what the target network says of each stored step (cached per
-  episode until the next target copy), :meth:`_td_targets` turns it into the TD targets
-  (double-Q here, fictitious in OBL);
+- :meth:`_rewards` is the training reward of each stored step, the team's or one agent's;
 - :meth:`_losses` maps a batch and every agent's online unroll to named losses, summed;
-- :meth:`_on_episodes_finished` runs after finished episodes are stored (the replay ratio).
+- :meth:`_store_episode` and :meth:`_on_episodes_finished` decide when updates run.
 
-Replay ratio: ``gradient_steps`` updates are done every ``train_freq`` *finished episodes* (SB3's
-names, counted in episodes over all ``n_envs`` environments stepped in lockstep), not once per env
-step as in the paper; the update happens inside the env step that finished the episode, before
-callbacks run, so a callback that stops training leaves a state that resumes exactly.
+The update happens inside the env step that finished an episode, before callbacks run, so a
+callback that stops training leaves a state that resumes exactly.
 """
 
 from __future__ import annotations
 
-import io
-import pathlib
-import pickle
 import sys
 import time
-import zipfile
 from collections import defaultdict, deque
 from typing import Any, ClassVar, NamedTuple, TypeVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import obs_as_tensor, safe_mean, update_learning_rate
+from stable_baselines3.common.utils import obs_as_tensor, safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_ctd.common.buffers import EpisodeBatch, EpisodeCollector, EpisodeReplayBuffer, FieldSpec
+from sb3_ctd.common.buffers import (
+    EpisodeBatch,
+    EpisodeCollector,
+    EpisodeReplayBuffer,
+    FieldSpec,
+    observed_steps,
+)
+from sb3_ctd.common.cnet import CNetOutput, LSTMStates, batch_first, reset_states
 from sb3_ctd.common.docs import with_inherited_parameters
-from sb3_ctd.common.policies import AGENTS, CNetOutput, LSTMStates, MlpLstmPolicy
-from sb3_ctd.common.save_util import saved_algorithm
-from sb3_ctd.common.targets import masked_mean, n_step_returns
-from sb3_ctd.maze.belief import sample_categorical
+from sb3_ctd.common.exploration import ExplorationMixin, HeldExploration
+from sb3_ctd.common.policies import MlpLstmPolicy
+from sb3_ctd.common.save_util import CheckedFilesMixin
+from sb3_ctd.common.validation import check_learner_arguments
+from sb3_ctd.envs.pbmaze import maze_config
 from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.core import AGENTS, Maze
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="RecurrentMultiAgentAlgorithm")
 
@@ -73,60 +75,9 @@ class StepContext(NamedTuple):
     actions: np.ndarray  # (n_envs, n_agents): the actions sent to the envs
 
 
-def reset_states(state: LSTMStates, episode_start: np.ndarray) -> LSTMStates:
-    """Zero the recurrent state of the envs whose episode starts now."""
-    if not np.any(episode_start):
-        return state
-    keep = th.as_tensor(~np.asarray(episode_start, dtype=bool), dtype=state.h.dtype, device=state.h.device)
-    keep = keep.view(1, -1, 1)
-    return LSTMStates(state.h * keep, state.c * keep)
-
-
-def observed_steps(batch: EpisodeBatch) -> th.Tensor:
-    """Which of the batch's ``T + 1`` observations each episode has, ``(B, T + 1)`` bool: its
-    ``length + 1`` first ones (the last is the final observation), not the padding after them."""
-    horizon = batch.observations[AGENTS[0]].shape[1]
-    return th.arange(horizon, device=batch.lengths.device) <= batch.lengths[:, None]
-
-
-def batch_first(output: CNetOutput) -> CNetOutput:
-    """A time-major C-Net unroll as ``(B, T, ...)`` (the replay's layout)."""
-    return CNetOutput(
-        output.q_values.transpose(0, 1),
-        output.message.transpose(0, 1),
-        output.state,
-        output.features.transpose(0, 1),
-        None if output.mi_q_values is None else output.mi_q_values.transpose(0, 1),
-    )
-
-
-def check_probability(**values: float) -> None:
-    """A clear error for a probability-like hyper-parameter outside [0, 1]."""
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
-            raise ValueError(f"{name} must be a number in [0, 1], got {value!r}")
-
-
-def linear_epsilon(initial: float, final: float, decay: float, steps: int) -> float:
-    """Epsilon after ``steps`` env steps of a linear decay from ``initial``, floored at ``final``."""
-    return max(final, initial - decay * steps)
-
-
-def check_non_negative(**values: float) -> None:
-    """A clear error for a coefficient that must be finite and >= 0."""
-    for name, value in values.items():
-        if (
-            isinstance(value, bool)
-            or not isinstance(value, int | float)
-            or not np.isfinite(value)
-            or value < 0
-        ):
-            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-
-
-class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
-    """Recurrent Q-learning for the PBMaze agents, with episode replay, target networks and one
-    joint update of all agents.
+class RecurrentMultiAgentAlgorithm(ExplorationMixin, CheckedFilesMixin):
+    """Recurrent learning for the PBMaze agents: whole episodes collected in lockstep, target
+    networks and one joint update of all agents.
 
     :param policy: ``"MlpLstmPolicy"`` (the C-Net) or a subclass of :class:`MlpLstmPolicy`.
     :param env: a PBMaze env (``gym.make("sb3_ctd/SPBMaze-v0")``, a wrapper of one, or a VecEnv of them).
@@ -137,7 +88,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         steps after the ``learning_starts`` steps of random play, then this.
     :param learning_rate_steps: env steps after the warm-up at ``learning_rate`` (with
         ``final_learning_rate``).
-    :param buffer_size: replay capacity in transitions (whole episodes are stored).
     :param learning_starts: uniformly random joint actions for this many env steps first.
     :param batch_size: episodes per gradient update.
     :param gamma: discount factor, in [0, 1].
@@ -145,8 +95,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         Longer sums carry the exit's reward back without leaning on bootstrapped values that the
         max inflates; with an epsilon-greedy behaviour they are biased towards its values.
     :param target_update_interval: copy the online networks to the targets every this many updates.
-    :param train_freq: update every this many finished episodes (over all envs); an int, or SB3's
-        ``(n, "episode")``.
     :param gradient_steps: gradient updates each time (the replay ratio is
         ``gradient_steps / train_freq`` updates of ``batch_size`` episodes per new episode).
     :param temperature: Boltzmann temperature of the policy's distribution (softmax of Q over it);
@@ -178,7 +126,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     trains_mi_value_head: ClassVar[bool] = False
     policy: MlpLstmPolicy
     policy_class: type[MlpLstmPolicy]
-    replay_buffer: EpisodeReplayBuffer
     # the spaces SB3 checks in __init__ (and MlpLstmPolicy checks again)
     observation_space: spaces.Dict
     action_space: spaces.MultiDiscrete
@@ -196,13 +143,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         learning_rate: float | Schedule = 1e-4,
         final_learning_rate: float | None = None,
         learning_rate_steps: int = 0,
-        buffer_size: int = 10_000,
         learning_starts: int = 1000,
         batch_size: int = 32,
         gamma: float = 0.99,
         n_steps: int = 1,
         target_update_interval: int = 100,
-        train_freq: int | tuple[int, str] = 2,
         gradient_steps: int = 1,
         temperature: float = 1.0,
         exploration_initial_eps: float = 0.0,
@@ -234,47 +179,32 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             seed=seed,
             supported_action_spaces=(spaces.MultiDiscrete,),
         )
-        _check_positive(
-            buffer_size=buffer_size,
+        check_learner_arguments(
             batch_size=batch_size,
             target_update_interval=target_update_interval,
             n_steps=n_steps,
-        )
-        train_freq = _episodes(train_freq)
-        if gradient_steps < 0 or learning_starts < 0:
-            raise ValueError("gradient_steps and learning_starts must be >= 0")
-        if not temperature > 0:
-            raise ValueError(f"temperature must be > 0, got {temperature}")
-        check_probability(
+            gradient_steps=gradient_steps,
+            learning_starts=learning_starts,
+            temperature=temperature,
             gamma=gamma,
             exploration_initial_eps=exploration_initial_eps,
             exploration_final_eps=exploration_final_eps,
+            exploration_decay=exploration_decay,
+            exploration_repeat=exploration_repeat,
+            max_grad_norm=max_grad_norm,
+            learning_rate=learning_rate,
+            final_learning_rate=final_learning_rate,
+            learning_rate_steps=learning_rate_steps,
+            n_threads=n_threads,
         )
-        check_non_negative(exploration_decay=exploration_decay, max_grad_norm=max_grad_norm)
-        if final_learning_rate is not None:
-            if callable(learning_rate):
-                raise ValueError("final_learning_rate needs a number as learning_rate, not a schedule")
-            _check_positive(final_learning_rate=final_learning_rate)
-            check_non_negative(learning_rate_steps=learning_rate_steps)
-        if exploration_repeat is not None and not exploration_repeat > 1:
-            raise ValueError(
-                f"exploration_repeat must be None or a Zeta exponent > 1, got {exploration_repeat!r}"
-            )
-        if n_threads is not None and (
-            isinstance(n_threads, bool) or not isinstance(n_threads, int) or n_threads < 1
-        ):
-            raise ValueError(f"n_threads must be a positive int or None, got {n_threads!r}")
         self.final_learning_rate = final_learning_rate
         self.learning_rate_steps = learning_rate_steps
-        self.buffer_size = buffer_size
         self.learning_starts = learning_starts
         self.batch_size = batch_size
         self.gamma = gamma
         self.n_steps = n_steps
         self.target_update_interval = target_update_interval
-        self.train_freq = train_freq
         self.gradient_steps = gradient_steps
-        self._episodes_since_train = 0
         self.temperature = temperature
         self.exploration_initial_eps = exploration_initial_eps
         self.exploration_final_eps = exploration_final_eps
@@ -290,24 +220,11 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     # ------------------------------------------------------------------ set-up
     def _env_config(self, env: VecEnv | None = None) -> PBMazeConfig:
-        """The maze config of ``env`` (default: the model's env), refused unless it is a PBMaze."""
+        """The maze config of ``env`` (default: the model's env), refused unless it is a PBMaze of
+        the model's maze (the learner simulates its own maze: build a new model for another one)."""
         env = self.env if env is None else env
         assert env is not None
-        try:
-            config = env.get_attr("config", indices=0)[0]
-        except AttributeError:
-            config = None
-        if not isinstance(config, PBMazeConfig):
-            raise ValueError(
-                f"{type(self).__name__} needs a PBMaze environment (an env with a PBMazeConfig `config`), "
-                f"e.g. gym.make('sb3_ctd/SPBMaze-v0')"
-            )
-        if self.maze_config is not None and config != self.maze_config:
-            raise ValueError(
-                f"the env's maze differs from the model's ({_config_difference(self.maze_config, config)}): "
-                f"{type(self).__name__} simulates its own maze; build a new model for another one"
-            )
-        return config
+        return maze_config(env, type(self).__name__, self.maze_config)
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
@@ -320,9 +237,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         self.maze = Maze.from_config(self.maze_config)
         # Space.shape is Optional; the agents' spaces have one
         obs_dims = {a: int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS}
-        self.replay_buffer = EpisodeReplayBuffer(
-            self.buffer_size, self.maze_config.episode_limit, obs_dims, self._extra_fields(), self.device
-        )
+        setattr(self, self.episode_buffer_attribute, self._make_episode_buffer(obs_dims))
         kwargs = {**self.policy_kwargs, "temperature": self.temperature}
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
         self.policy = self.policy.to(self.device)
@@ -333,11 +248,15 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             )
         self._collector = None
         self._lstm_states: LSTMStates | None = None
-        # temporally-extended exploration: the held action and its steps left, per env and agent
-        self._held_actions: np.ndarray | None = None
-        self._held_steps: np.ndarray | None = None
+        self._held_exploration = (
+            None if self.exploration_repeat is None else HeldExploration(self.exploration_repeat)
+        )
         self._delivery_window: deque[float] = deque(maxlen=self._stats_window_size)
         self._delivery_exit_window: deque[float] = deque(maxlen=self._stats_window_size)
+
+    def _make_episode_buffer(self, obs_dims: dict[str, int]) -> EpisodeReplayBuffer:
+        """The buffer of whole episodes the updates sample, stored as :attr:`episode_buffer_attribute`."""
+        raise NotImplementedError
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed SB3's generators and the learner's own (exploration, replay sampling, fictitious draws)."""
@@ -346,7 +265,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         """SB3's ``set_env``, refusing a maze other than the model's: the learner's simulator
-        (OBL's fictitious steps, the MI, the belief) and its replay are of that maze."""
+        (OBL's fictitious steps, the MI, the belief) and its episodes are of that maze."""
         self._env_config(self._wrap_env(env, self.verbose))
         super().set_env(env, force_reset=force_reset)
 
@@ -357,8 +276,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             "maze",
             "_collector",
             "_lstm_states",
-            "_held_actions",
-            "_held_steps",
+            "_held_exploration",
         ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
@@ -381,67 +299,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         """Values of :meth:`_extra_fields` for one vectorised step (after the env stepped)."""
         return {"message_delivered": np.array([bool(info.get("message_delivered", False)) for info in infos])}
 
-    @property
-    def exploration_rate(self) -> float:
-        """Epsilon now: linear decay per env step after the random warm-up, down to the floor."""
-        return linear_epsilon(
-            self.exploration_initial_eps,
-            self.exploration_final_eps,
-            self.exploration_decay,
-            self._steps_after_warm_up,
-        )
-
-    @property
-    def current_learning_rate(self) -> float:
-        """Adam's learning rate for the next update (``final_learning_rate``'s step schedule, or
-        SB3's schedule of the progress)."""
-        if self.final_learning_rate is None:
-            return float(self.lr_schedule(self._current_progress_remaining))
-        if self._steps_after_warm_up < self.learning_rate_steps:
-            return float(self.learning_rate)  # type: ignore[arg-type]
-        return self.final_learning_rate
-
-    def _update_learning_rate(self, optimizers: list[th.optim.Optimizer] | th.optim.Optimizer) -> None:
-        learning_rate = self.current_learning_rate
-        self.logger.record("train/learning_rate", learning_rate)
-        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
-            update_learning_rate(optimizer, learning_rate)
-
-    @property
-    def _steps_after_warm_up(self) -> int:
-        """Env steps since the ``learning_starts`` steps of random play ended (0 before)."""
-        return max(0, self.num_timesteps - self.learning_starts)
-
-    def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
-        """The policy the behaviour follows when it does not explore: softmax(Q / temperature)."""
-        probs = th.stack([self.policy.probabilities(q_values[a]) for a in AGENTS], dim=1)
-        return sample_categorical(probs.cpu().numpy(), self._rng)
-
-    def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
-        """Behaviour policy: :meth:`_exploit_actions`, each agent's action replaced by a uniform one
-        with probability :attr:`exploration_rate` (no draws at all when it is 0), held for a Zeta
-        number of steps with :attr:`exploration_repeat` (a held action ends with its episode)."""
-        actions = self._exploit_actions(q_values)
-        epsilon = self.exploration_rate
-        if epsilon == 0.0:
-            return actions
-        explore = self._rng.random(actions.shape) < epsilon
-        random_actions = self._rng.integers(0, self.action_space.nvec, size=actions.shape)
-        if self.exploration_repeat is None:
-            return np.where(explore, random_actions, actions)
-        if self._held_steps is None or self._held_steps.shape != actions.shape:
-            self._held_steps = np.zeros(actions.shape, dtype=np.int64)
-            self._held_actions = np.zeros(actions.shape, dtype=np.int64)
-        assert self._held_actions is not None and self._last_episode_starts is not None
-        self._held_steps[self._last_episode_starts] = 0
-        holding = self._held_steps > 0
-        start = explore & ~holding
-        self._held_actions[start] = random_actions[start]
-        self._held_steps[start] = self._rng.zipf(self.exploration_repeat, size=int(start.sum()))
-        exploring = self._held_steps > 0
-        self._held_steps[exploring] -= 1
-        return np.where(exploring, self._held_actions, actions)
-
     def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
         """The actions the envs are sent for the chosen ``actions`` (here the same)."""
         return actions
@@ -451,39 +308,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         team's where None (a mixer's or a central critic's). Here the env's team reward for all."""
         return batch.rewards
 
-    def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
-        """What the target network says of each stored step, ``(B, T, ...)``: here the target
-        Q-values of ``o_{t+1}``, ``(B, T, n_actions)``.
-
-        It must depend on the stored episode and the target network only: the learner caches it
-        per episode until the next target copy (:meth:`EpisodeReplayBuffer.cached`).
-        """
-        agent = AGENTS[agent_index]
-        net = self.policy.q_net_target[agent]
-        q_target = net(batch.observations[agent].transpose(0, 1), steps=observed_steps(batch).t()).q_values
-        return q_target.transpose(0, 1)[:, 1:]
-
-    def _td_targets(
-        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
-    ) -> th.Tensor:
-        """Double-Q targets ``r_t + gamma * Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``, or
-        their ``n_steps`` version (:func:`n_step_returns`).
-
-        The time limit counts as terminal: the limit is part of the task and the recurrent agents
-        can count steps, so bootstrapping past it would value steps that cannot happen.
-        """
-        return self._double_q_targets(batch, agent_index, q_online, target_outputs, self.n_steps)
-
-    def _double_q_targets(
-        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_q: th.Tensor, n_steps: int
-    ) -> th.Tensor:
-        """``n_steps`` double-Q targets of agent ``agent_index``'s :meth:`_rewards`, bootstrapped on
-        the target Q-values ``target_q`` of ``o_{t+1}`` at the online argmax."""
-        best = q_online[:, 1:].argmax(-1, keepdim=True)
-        next_value = target_q.gather(-1, best).squeeze(-1)
-        rewards = self._rewards(batch, agent_index)
-        return n_step_returns(rewards, batch.dones, next_value, self.gamma, n_steps)
-
     def _unroll(self, batch: EpisodeBatch, agent: str, observations: th.Tensor | None = None) -> CNetOutput:
         """Agent ``agent``'s online network over the batch's episodes (batch-first), from a zero
         state; ``observations`` replaces the stored ones (DIAL's live messages). The heads run on
@@ -491,46 +315,20 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         obs = batch.observations[agent] if observations is None else observations
         return batch_first(self.policy.q_net[agent](obs.transpose(0, 1), steps=observed_steps(batch).t()))
 
-    def _cached_target_outputs(self, buffer: EpisodeReplayBuffer, batch: EpisodeBatch, agent_index: int):
-        """:meth:`_target_outputs`, computed once per stored episode and target copy."""
-        version = self._n_updates // self.target_update_interval  # target copies so far
-        with th.no_grad():
-            return buffer.cached(
-                f"target/{AGENTS[agent_index]}",
-                batch,
-                version,
-                lambda b: self._target_outputs(b, agent_index),
-            )
-
-    def _td_losses(
-        self, batch: EpisodeBatch, online: dict[str, CNetOutput], buffer: EpisodeReplayBuffer | None = None
-    ) -> dict[str, th.Tensor]:
-        """Each agent's TD loss ``0.5 (Q(o_t, a_t) - y_t)^2`` on the steps that exist."""
-        buffer = self.replay_buffer if buffer is None else buffer
-        losses = {}
-        for k, agent in enumerate(AGENTS):
-            q_values = online[agent].q_values
-            q_taken = q_values[:, :-1].gather(-1, batch.actions[..., k : k + 1]).squeeze(-1)
-            target_outputs = self._cached_target_outputs(buffer, batch, k)
-            with th.no_grad():
-                targets = self._td_targets(batch, k, q_values.detach(), target_outputs)
-            losses[f"{agent}_td_loss"] = 0.5 * masked_mean((q_taken - targets) ** 2, batch.mask)
-        return losses
-
     def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         """The named losses of one update, summed before the backward pass; ``online`` holds every
-        agent's online unroll of ``batch`` (batch-first). Here: each agent's TD loss."""
-        return self._td_losses(batch, online)
+        agent's online unroll of ``batch`` (batch-first)."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int) -> None:
-        """``gradient_steps`` joint updates of all agents on episodes sampled from the replay."""
+        """``gradient_steps`` joint updates of all agents on episodes sampled from the buffer."""
         self.policy.set_training_mode(True)
         self._update_learning_rate(self.policy.optimizer)
         logs: dict[str, list[float]] = defaultdict(list)
         parameters = self.policy.trainable_parameters()
         for _ in range(gradient_steps):
-            batch = self.replay_buffer.sample(batch_size, self._rng)
+            batch = self._episode_buffer.sample(batch_size, self._rng)
             online = {agent: self._unroll(batch, agent) for agent in AGENTS}
             losses = self._losses(batch, online)
             loss = th.stack(list(losses.values())).sum()
@@ -550,13 +348,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
             self.logger.record(f"train/{name}", float(np.mean(values)))
 
     def _on_episodes_finished(self, n_finished: int) -> None:
-        """After ``n_finished`` episodes were stored: the updates the replay ratio asks for."""
-        if self.num_timesteps < self.learning_starts or self.gradient_steps == 0:
-            return
-        self._episodes_since_train += n_finished
-        rounds, self._episodes_since_train = divmod(self._episodes_since_train, self.train_freq)
-        if rounds:
-            self.train(self.gradient_steps * rounds, self.batch_size)
+        """After ``n_finished`` episodes were stored: the updates they call for (none here)."""
 
     # ------------------------------------------------------------------ rollout
     def _rollout_step(self, callback: BaseCallback) -> bool:
@@ -564,7 +356,7 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         assert self.env is not None and self._last_obs is not None
         n_envs = self.env.num_envs
         if self._collector is None or self._collector.n_envs != n_envs:
-            self._collector = self.replay_buffer.new_collector(n_envs)
+            self._collector = self._episode_buffer.new_collector(n_envs)
             self._lstm_states = self.policy.initial_state(n_envs)
             self._last_episode_starts = np.ones(n_envs, dtype=bool)
         # both made with the collector
@@ -607,8 +399,8 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
         return bool(callback.on_step())
 
     def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
-        """Put a finished episode in the replay (DIAL also keeps it in its own)."""
-        self.replay_buffer.add(episode)
+        """Put a finished episode in the episode buffer (DIAL also keeps it in its own)."""
+        self._episode_buffer.add(episode)
 
     def learn(
         self: SelfAlgorithm,
@@ -678,84 +470,6 @@ class RecurrentMultiAgentAlgorithm(BaseAlgorithm):
     def set_parameters(
         self, load_path_or_dict, exact_match: bool = True, device: th.device | str = "auto"
     ) -> None:
-        """SB3's ``set_parameters``; also forgets the replay's cached target outputs."""
+        """SB3's ``set_parameters``; also forgets the buffer's cached target outputs."""
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
-        self.replay_buffer.clear_cache()
-
-    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """Pickle the episode replay (SB3's off-policy convention), e.g. to resume training."""
-        save_to_pkl(path, self.replay_buffer, self.verbose)
-
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """SB3's ``load_replay_buffer``; a file that is not a replay of this model (truncated,
-        corrupt, another kind of pickle) is a ``ValueError`` naming it."""
-        self.replay_buffer = self._read_replay(path)
-
-    def _read_replay(self, path: str | pathlib.Path | io.BufferedIOBase) -> EpisodeReplayBuffer:
-        """An episode replay read from ``path``, refused unless it has this model's fields."""
-        try:
-            buffer = load_from_pkl(path, self.verbose)
-        except OSError:
-            raise  # a missing or unreadable file names itself
-        except Exception as error:  # unpickling bytes that are no pickle fails in many ways
-            raise ValueError(f"{path}: not a readable replay buffer file ({error!r})") from error
-        if not isinstance(buffer, EpisodeReplayBuffer) or buffer.fields != self.replay_buffer.fields:
-            raise ValueError(f"{path}: not an episode replay of this model (fields differ)")
-        return buffer
-
-    @classmethod
-    def load(
-        cls: type[SelfAlgorithm],
-        path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
-        device: th.device | str = "auto",
-        custom_objects: dict[str, Any] | None = None,
-        print_system_info: bool = False,
-        force_reset: bool = True,
-        **kwargs,
-    ) -> SelfAlgorithm:
-        """SB3's ``load`` with clear errors for a corrupt file or one of another algorithm."""
-        saved = saved_algorithm(path)
-        if saved is not None and saved != cls.__name__:
-            raise ValueError(f"{path}: a {saved} model, not a {cls.__name__} model")
-        try:
-            model = super().load(
-                path,
-                env=env,
-                device=device,
-                custom_objects=custom_objects,
-                print_system_info=print_system_info,
-                force_reset=force_reset,
-                **kwargs,
-            )
-        except (zipfile.BadZipFile, EOFError, KeyError, pickle.UnpicklingError) as error:
-            raise ValueError(f"{path}: not a readable sb3-ctd model file ({error})") from error
-        except ValueError as error:
-            raise ValueError(f"{path}: cannot load this model here: {error}") from error
-        saved = model.__dict__.get("_algorithm")
-        if saved != cls.__name__:
-            raise ValueError(f"{path}: a {saved or 'non-sb3-ctd'} model, not a {cls.__name__} model")
-        return model
-
-
-def _check_positive(**values: float) -> None:
-    for name, value in values.items():
-        if value <= 0:
-            raise ValueError(f"{name} must be > 0, got {value}")
-
-
-def _episodes(train_freq: int | tuple[int, str]) -> int:
-    """``train_freq`` as a number of episodes: these learners update on whole episodes only."""
-    if isinstance(train_freq, tuple | list):
-        if len(train_freq) != 2 or train_freq[1] != "episode":
-            raise ValueError(f"train_freq must be an int or (n, 'episode'), got {train_freq!r}")
-        train_freq = train_freq[0]
-    if isinstance(train_freq, bool) or not isinstance(train_freq, int | np.integer) or train_freq <= 0:
-        raise ValueError(f"train_freq must be a positive number of episodes, got {train_freq!r}")
-    return int(train_freq)
-
-
-def _config_difference(old: PBMazeConfig, new: PBMazeConfig) -> str:
-    """The fields two maze configs differ in, ``name: old -> new``."""
-    a, b = old.to_dict(), new.to_dict()
-    return ", ".join(f"{k}: {a[k]!r} -> {b.get(k)!r}" for k in a if a[k] != b.get(k)) or "decoy layout"
+        self._episode_buffer.clear_cache()

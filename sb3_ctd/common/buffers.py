@@ -195,3 +195,10 @@ class EpisodeReplayBuffer:
     def clear_cache(self) -> None:
         """Forget every cached value (e.g. the networks were replaced)."""
         self._caches.clear()
+
+
+def observed_steps(batch: EpisodeBatch) -> th.Tensor:
+    """Which of the batch's ``T + 1`` observations each episode has, ``(B, T + 1)`` bool: its
+    ``length + 1`` first ones (the last is the final observation), not the padding after them."""
+    horizon = next(iter(batch.observations.values())).shape[1]
+    return th.arange(horizon, device=batch.lengths.device) <= batch.lengths[:, None]

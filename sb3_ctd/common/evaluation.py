@@ -17,7 +17,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.envs.pbmaze import maze_config
 from sb3_ctd.maze.core import ACTION_NAMES, ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze
 
 
@@ -74,17 +74,6 @@ class _Episode:
         self.delivered |= bool(info["message_delivered"])
 
 
-def maze_config(env: VecEnv) -> PBMazeConfig:
-    """The PBMaze config under a (wrapped) VecEnv, or a ValueError saying what is needed."""
-    try:
-        config = env.get_attr("config", indices=0)[0]
-    except AttributeError:
-        config = None
-    if not isinstance(config, PBMazeConfig):
-        raise ValueError("evaluation needs a PBMaze environment (an env with a PBMazeConfig `config`)")
-    return config
-
-
 def evaluate(
     model: BaseAlgorithm | RecurrentPredictor,
     env: gym.Env | VecEnv,
@@ -122,7 +111,7 @@ def evaluate(
     if n_eval_episodes < 1:
         raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
     vec_env = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
-    config = maze_config(vec_env)
+    config = maze_config(vec_env, "evaluation")
     if isinstance(model, BaseAlgorithm):
         check_for_correct_spaces(vec_env, model.observation_space, model.action_space)
         action_probabilities = getattr(model.policy, "action_probabilities", None)

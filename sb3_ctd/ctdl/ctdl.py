@@ -6,7 +6,7 @@ from typing import Any
 
 from stable_baselines3.common.type_aliases import Schedule
 
-from sb3_ctd.common.mi_shaping import MIShapingAlgorithm
+from sb3_ctd.ctdl.mi_shaping import MIShapingAlgorithm
 from sb3_ctd.obl.obl import OBL
 
 

@@ -9,18 +9,16 @@ import torch as th
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_ctd.common.base import (
-    RecurrentMultiAgentAlgorithm,
-    check_non_negative,
-    check_probability,
-    linear_epsilon,
-)
 from sb3_ctd.common.buffers import EpisodeBatch
-from sb3_ctd.common.dial import DIALAlgorithm
+from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.evaluation import evaluate
-from sb3_ctd.common.policies import AGENTS, CNetOutput
+from sb3_ctd.common.exploration import linear_epsilon
+from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.common.validation import check_non_negative, check_probability
 from sb3_ctd.ctdl.ctdl import CTDL
+from sb3_ctd.dial.dial import DIALAlgorithm
 from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.maze.core import AGENTS
 
 DISCOVERY, UTILIZATION = "discovery", "utilization"
 
@@ -77,7 +75,7 @@ class CTDUL(DIALAlgorithm, CTDL):
     switches after exactly ``n_discovery_episodes`` episodes (the paper's reading).
 
     With ``policy_kwargs={"mi_value_head": True}`` the MI reward's part of Q has its own head
-    during discovery (:class:`~sb3_ctd.common.mi_shaping.MIShapingAlgorithm`), and the switch
+    during discovery (:class:`~sb3_ctd.ctdl.mi_shaping.MIShapingAlgorithm`), and the switch
     drops it from the Q-values at once: utilization starts from the task head's values instead
     of waiting for Q-values inflated by the MI reward to decay.
 
@@ -322,7 +320,7 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
         if self._fictitious_targets:
             return super()._target_outputs(batch, agent_index)
-        return RecurrentMultiAgentAlgorithm._target_outputs(self, batch, agent_index)
+        return RecurrentQAlgorithm._target_outputs(self, batch, agent_index)
 
     def _td_targets(
         self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor

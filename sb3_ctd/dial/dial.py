@@ -21,10 +21,10 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.save_util import save_to_pkl
 
-from sb3_ctd.common.q_learning import RecurrentQAlgorithm
-from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_ctd.common.cnet import CNetOutput, hints_from_messages
+from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.iql.iql import IQL
 from sb3_ctd.maze.core import AGENTS, DOWN, UP, Maze
 

@@ -15,9 +15,8 @@ from pettingzoo import ParallelEnv
 
 from sb3_ctd.envs.actions import as_action
 from sb3_ctd.envs.pbmaze import PBMazeEnv
-from sb3_ctd.envs.wrappers import AGENTS
 from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import N_ACTIONS
+from sb3_ctd.maze.core import AGENTS, N_ACTIONS
 
 
 class PBMazeParallelEnv(ParallelEnv[str, np.ndarray, int]):

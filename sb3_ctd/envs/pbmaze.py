@@ -222,3 +222,23 @@ def make_spbmaze(render_mode: str | None = None, **overrides: Any) -> PBMazeEnv:
 def make_mpbmaze(noise: float = 0.5, render_mode: str | None = None, **overrides: Any) -> PBMazeEnv:
     """``sb3_ctd/MPBMaze-v0`` with the noisy booth's ``noise`` (0.1, 0.3 or 0.5 in the paper)."""
     return PBMazeEnv(PBMazeConfig.mpbmaze(noise=noise, **overrides), render_mode=render_mode)
+
+
+def maze_config(env: Any, needed_by: str = "sb3-ctd", expected: PBMazeConfig | None = None) -> PBMazeConfig:
+    """The PBMaze config under a (wrapped) VecEnv, or a ``ValueError`` saying that ``needed_by``
+    needs a PBMaze (of the ``expected`` maze, where given: the fields that differ are named)."""
+    try:
+        config = env.get_attr("config", indices=0)[0]
+    except AttributeError:
+        config = None
+    if not isinstance(config, PBMazeConfig):
+        raise ValueError(
+            f"{needed_by} needs a PBMaze environment (an env with a PBMazeConfig `config`), "
+            f"e.g. gym.make('sb3_ctd/SPBMaze-v0')"
+        )
+    if expected is not None and config != expected:
+        raise ValueError(
+            f"the env's maze differs from the model's ({expected.difference(config)}): "
+            f"{needed_by} simulates its own maze; build a new model for another one"
+        )
+    return config

@@ -21,9 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_ctd.envs.actions import as_action
-from sb3_ctd.maze.core import N_ACTIONS
-
-AGENTS = ("sender", "receiver")
+from sb3_ctd.maze.core import AGENTS, N_ACTIONS
 
 
 class SupportsPredict(Protocol):

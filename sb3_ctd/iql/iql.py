@@ -7,12 +7,12 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
-from sb3_ctd.common.mi_shaping import MIShapingAlgorithm
-from sb3_ctd.common.policies import AGENTS
+from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.ctdl.mi_shaping import MIShapingAlgorithm
+from sb3_ctd.maze.core import AGENTS
 
 
-class IQL(RecurrentMultiAgentAlgorithm):
+class IQL(RecurrentQAlgorithm):
     """Independent Q-learning (Tan 1993) with the recurrent C-Net and double-Q targets.
 
     Each agent treats the other as part of the environment. IQL + IR (the paper's intermediate

@@ -2,18 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 import torch as th
 
-from sb3_ctd.common.base import StepContext, check_non_negative
+from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
+from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.global_state import GlobalStateAlgorithm
-from sb3_ctd.common.policies import AGENTS, CNetOutput
 from sb3_ctd.common.targets import masked_mean, n_step_returns
+from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.maa2c.policies import MAA2CPolicy
-from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.core import AGENTS, Maze
 
 
 class OnPolicyEpisodeBuffer(EpisodeReplayBuffer):
@@ -53,13 +54,13 @@ class MAA2C(GlobalStateAlgorithm):
     ``target_update_interval`` updates, by default every update, the bootstrap of standard A2C:
     with one update per 32 episodes, the Q-learners' 100 updates would leave it 3 200 episodes old.
 
-    Why not SB3's ``OnPolicyAlgorithm`` and its rollout buffer: the critic needs the global state,
-    which is not an observation, the two actors need one recurrent state each through whole
-    episodes (sb3-contrib's recurrent buffers carry one LSTM over one observation), and the actions
-    need their behaviour probabilities under epsilon. The package's episode collector already
-    stores whole episodes with such per-step fields, so MAA2C reuses the recurrent learner base for
-    the rollout, epsilon, ``predict``, logging and save/load, with an on-policy buffer that holds
-    one update's episodes (:class:`OnPolicyEpisodeBuffer`) instead of a replay.
+    MAA2C is on-policy: it extends the package's episode loop
+(:class:`~sb3_ctd.common.base.RecurrentMultiAgentAlgorithm`), not its Q-learning base, with an
+on-policy buffer that holds one update's episodes (:class:`OnPolicyEpisodeBuffer`, the model's
+``rollout_buffer``). SB3's ``OnPolicyAlgorithm`` and its rollout buffer do not fit: the critic
+needs the global state, which is not an observation, the two actors need one recurrent state
+each through whole episodes (sb3-contrib's recurrent buffers carry one LSTM over one
+observation), and the actions need their behaviour probabilities under epsilon.
 
     :param learning_rate: the actors' learning rate (the paper: 1e-4), or a schedule.
     :param critic_learning_rate: the critic's learning rate (the paper: 1e-4).
@@ -70,13 +71,13 @@ class MAA2C(GlobalStateAlgorithm):
     :param target_update_interval: copy the critic to its target every this many updates.
     :param kwargs: see :class:`~sb3_ctd.common.base.RecurrentMultiAgentAlgorithm` (``gamma``,
         ``learning_starts``, ``gradient_steps``, ``max_grad_norm``, ...). ``policy_kwargs`` may set
-        ``critic_hidden_size`` (32). ``buffer_size`` and ``train_freq`` are not parameters: the
-        buffer holds ``batch_size`` episodes and the update comes when it is full.
+        ``critic_hidden_size`` (32).
     """
 
     policy_aliases = {"MlpLstmPolicy": MAA2CPolicy}
+    episode_buffer_attribute = "rollout_buffer"
     policy: MAA2CPolicy
-    replay_buffer: OnPolicyEpisodeBuffer
+    rollout_buffer: OnPolicyEpisodeBuffer
 
     def __init__(
         self,
@@ -94,11 +95,6 @@ class MAA2C(GlobalStateAlgorithm):
         exploration_decay: float = 1e-5,
         **kwargs: Any,
     ):
-        for name in ("buffer_size", "train_freq"):
-            if name in kwargs:
-                raise ValueError(
-                    f"MAA2C is on-policy: {name} is not a parameter (it updates every batch_size episodes)"
-                )
         if kwargs.get("exploration_repeat") is not None:
             raise ValueError(
                 "MAA2C does not take exploration_repeat: its importance weights are those of one-step "
@@ -126,28 +122,19 @@ class MAA2C(GlobalStateAlgorithm):
         )
 
     def _setup_model(self) -> None:
-        if self.maze_config is not None:
-            self.buffer_size = self.batch_size * self.maze_config.episode_limit
-            if "state_dim" not in self.policy_kwargs:
-                self.policy_kwargs = {
-                    **self.policy_kwargs,
-                    "state_dim": Maze.from_config(self.maze_config).state_dim,
-                }
+        if self.maze_config is not None and "state_dim" not in self.policy_kwargs:
+            state_dim = Maze.from_config(self.maze_config).state_dim
+            self.policy_kwargs = {**self.policy_kwargs, "state_dim": state_dim}
         super()._setup_model()
         if not isinstance(self.policy, MAA2CPolicy):
             raise ValueError(f"MAA2C needs an MAA2CPolicy (with a critic), got {type(self.policy).__name__}")
-        buffer = self.replay_buffer
-        self.replay_buffer = OnPolicyEpisodeBuffer(
-            self.buffer_size,
-            buffer.max_length,
-            dict(zip(buffer.agents, self._obs_dims())),
-            self._extra_fields(),
-            self.device,
-        )
 
-    def _obs_dims(self) -> list[int]:
-        # Space.shape is Optional; the agents' spaces have one
-        return [int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS]
+    def _make_episode_buffer(self, obs_dims: dict[str, int]) -> OnPolicyEpisodeBuffer:
+        """Room for exactly one update's ``batch_size`` episodes."""
+        assert self.maze_config is not None
+        limit = self.maze_config.episode_limit
+        size = self.batch_size * limit
+        return OnPolicyEpisodeBuffer(size, limit, obs_dims, self._extra_fields(), self.device)
 
     # ------------------------------------------------------------------ rollout
     def _extra_fields(self) -> dict[str, FieldSpec]:
@@ -170,14 +157,11 @@ class MAA2C(GlobalStateAlgorithm):
 
     def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
         """Collect the episode; with ``batch_size`` of them, update on them and drop them."""
-        self.replay_buffer.add(episode)
-        if len(self.replay_buffer) >= self.batch_size:
+        self.rollout_buffer.add(episode)
+        if len(self.rollout_buffer) >= self.batch_size:
             if self.gradient_steps:
                 self.train(self.gradient_steps, self.batch_size)
-            self.replay_buffer.reset()
-
-    def _on_episodes_finished(self, n_finished: int) -> None:
-        """Updates follow the on-policy batches (:meth:`_store_episode`), not a replay ratio."""
+            self.rollout_buffer.reset()
 
     # ------------------------------------------------------------------ training
     def _update_learning_rate(self, optimizers) -> None:

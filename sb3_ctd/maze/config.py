@@ -226,6 +226,11 @@ class PBMazeConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
+    def difference(self, other: PBMazeConfig) -> str:
+        """The fields ``other`` differs in, ``name: mine -> other's`` (or ``decoy layout``)."""
+        a, b = self.to_dict(), other.to_dict()
+        return ", ".join(f"{k}: {a[k]!r} -> {b.get(k)!r}" for k in a if a[k] != b.get(k)) or "decoy layout"
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict; ``PBMazeConfig.from_dict`` inverts it."""
         out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.init}

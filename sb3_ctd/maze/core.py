@@ -23,9 +23,13 @@ import numpy as np
 
 from sb3_ctd.maze.config import CORRIDOR, ROWS, Cell, PBMazeConfig
 
+#: The two agents, in the order of joint actions ``(sender, receiver)``.
+AGENTS = ("sender", "receiver")
 ACTION_NAMES = ("LEFT", "RIGHT", "UP", "DOWN", "NO-OP", "HINT-UP", "HINT-DOWN")
 LEFT, RIGHT, UP, DOWN, NOOP, HINT_UP, HINT_DOWN = range(7)
 N_ACTIONS = 7
+#: The sender's two hint actions.
+HINT_ACTIONS = (HINT_UP, HINT_DOWN)
 #: Token values in the order of the columns of ``mi_table`` (``info["mi_table"]``).
 TOKEN_VALUES = (0, -1, 1)
 GOAL_NAMES = ("up", "down")

@@ -7,9 +7,10 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
+from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
-from sb3_ctd.common.policies import AGENTS, CNet
+from sb3_ctd.common.cnet import CNet
+from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.maze.belief import (
     fictitious_states_for_receiver,
     fictitious_states_for_sender,
@@ -17,11 +18,11 @@ from sb3_ctd.maze.belief import (
     receiver_belief_step,
     sample_categorical,
 )
-from sb3_ctd.maze.core import Maze, MazeState
+from sb3_ctd.maze.core import AGENTS, Maze, MazeState
 from sb3_ctd.maze.mi import mi_rewards
 
 
-class OBL(RecurrentMultiAgentAlgorithm):
+class OBL(RecurrentQAlgorithm):
     """Off-belief learning (Hu et al. 2021) with an exact belief, pi_0 = uniform random play.
 
     The target for agent i's real transition at t is fictitious: a state s'_t is drawn from i's

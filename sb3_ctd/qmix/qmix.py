@@ -7,11 +7,11 @@ from typing import Any
 import torch as th
 
 from sb3_ctd.common.buffers import EpisodeBatch
+from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.global_state import GlobalStateAlgorithm
-from sb3_ctd.common.policies import AGENTS, CNetOutput
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.iql.iql import IQL
-from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.core import AGENTS, Maze
 from sb3_ctd.qmix.policies import QMixPolicy
 
 
