@@ -12,8 +12,8 @@ import torch as th
 
 import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import SI
-from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch
+from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.core import AGENTS, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT
 from sb3_ctd.registry import make_env

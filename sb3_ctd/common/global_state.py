@@ -6,8 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm, StepContext
+from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.buffers import FieldSpec
+from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.maze.core import ACTION_TOKEN, GOAL_NAMES, MazeState
 
 

@@ -66,6 +66,13 @@ class CheckedFilesMixin(BaseAlgorithm):
     def _episode_buffer(self) -> EpisodeReplayBuffer:
         return getattr(self, self.episode_buffer_attribute)
 
+    def set_parameters(
+        self, load_path_or_dict, exact_match: bool = True, device: th.device | str = "auto"
+    ) -> None:
+        """SB3's ``set_parameters``; also forgets the buffer's cached target outputs."""
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        self._episode_buffer.clear_cache()
+
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Pickle the episode buffer (SB3's off-policy convention), e.g. to resume training."""
         save_to_pkl(path, self._episode_buffer, self.verbose)

@@ -15,10 +15,10 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.envs.wrappers import MIRewardWrapper

@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.global_state import GlobalStateAlgorithm
+from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.maa2c.policies import MAA2CPolicy

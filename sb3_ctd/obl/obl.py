@@ -7,10 +7,10 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 
-from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNet
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.maze.belief import (
     fictitious_states_for_receiver,
     fictitious_states_for_sender,

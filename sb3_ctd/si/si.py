@@ -7,9 +7,9 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 
-from sb3_ctd.common.base import StepContext
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNet
+from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import n_step_returns
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.iql.iql import IQL
