@@ -62,10 +62,12 @@ GRAPH = {name: imports(path) for name, path in MODULES.items()}
 
 def test_the_maze_modules_import_one_way_and_nothing_else_of_the_package():
     maze = {name: deps for name, deps in GRAPH.items() if name.startswith("sb3_ctd.maze")}
+    helpers = {"sb3_ctd.maze.cache", "sb3_ctd.maze.sampling"}  # generic: they import nothing of ours
     assert maze["sb3_ctd.maze.config"] == set()
-    assert maze["sb3_ctd.maze.core"] == {"sb3_ctd.maze.config"}
+    assert all(maze[helper] == set() for helper in helpers)
+    assert maze["sb3_ctd.maze.core"] <= {"sb3_ctd.maze.config"} | helpers
     for leaf in ("sb3_ctd.maze.mi", "sb3_ctd.maze.belief"):
-        assert maze[leaf] <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core"}
+        assert maze[leaf] <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core"} | helpers
     assert all(dep.startswith("sb3_ctd.maze") for deps in maze.values() for dep in deps)
 
 

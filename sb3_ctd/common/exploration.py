@@ -17,8 +17,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import update_learning_rate
 
 from sb3_ctd.common.policies import MlpLstmPolicy
-from sb3_ctd.maze.belief import sample_categorical
 from sb3_ctd.maze.core import AGENTS
+from sb3_ctd.maze.sampling import sample_categorical
 
 
 def linear_epsilon(initial: float, final: float, decay: float, steps: int) -> float:

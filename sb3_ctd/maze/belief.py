@@ -51,8 +51,8 @@ paper's Dec-POMDP), so hint costs and the intermediate reward are not evidence. 
 one decoy layout (decoys change the sender's walls): with ``reinit_decoys`` pass the episode's
 ``Maze``. Beliefs are needed for the non-terminal steps only; the filters are exact up to and
 including the final observation. Everything is numpy, batched over arbitrary leading dimensions
-(one Python loop over time for whole episodes), and the kernels are kept in the maze's
-``tables`` (:class:`~sb3_ctd.maze.core.MazeTables`), one set per ``Maze`` object.
+(one Python loop over time for whole episodes), and the kernels are kept per ``Maze`` object
+(:func:`belief_tables`).
 """
 
 from __future__ import annotations
@@ -61,12 +61,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_ctd.maze.core import ACTION_TOKEN, N_ACTIONS, Maze, MazeState, per_maze
+from sb3_ctd.maze.cache import per_maze
+from sb3_ctd.maze.core import ACTION_TOKEN, N_ACTIONS, Maze, MazeState
+from sb3_ctd.maze.sampling import RngLike, sample_categorical, uniforms
 
 #: Column of a token value in the core's token order ``TOKEN_VALUES = (0, -1, +1)``, indexed by token + 1.
 _TOKEN_COLUMN = np.array([1, 0, 2])
 
-RngLike = np.random.Generator | np.ndarray
 
 
 # ---------------------------------------------------------------------------------------- tables
@@ -125,34 +126,10 @@ def compile_belief_tables(maze: Maze) -> BeliefTables:
 
 
 # ---------------------------------------------------------------------------------------- sampling
-def _uniforms(rng: RngLike, shape: tuple[int, ...]) -> np.ndarray:
-    if isinstance(rng, np.random.Generator):
-        return rng.random(shape)
-    u = np.asarray(rng, dtype=float)
-    if u.shape != shape:
-        raise ValueError(f"expected uniforms of shape {shape}, got {u.shape}")
-    return u
-
-
-def sample_categorical(probs: np.ndarray, rng: RngLike) -> np.ndarray:
-    """Index drawn from each row of ``probs [..., n]`` (rows need not be normalised).
-
-    :param rng: a Generator, or uniforms in [0, 1) of shape ``probs.shape[:-1]`` (inverse CDF, so the
-        same uniforms give the same draws). Zero-probability entries are never drawn.
-    """
-    probs = np.asarray(probs, dtype=float)
-    u = _uniforms(rng, probs.shape[:-1])
-    cdf = np.cumsum(probs, axis=-1)
-    if np.any(cdf[..., -1] <= 0.0):
-        raise ValueError("cannot sample from a row with no probability mass")
-    idx = (cdf <= (u * cdf[..., -1])[..., None]).sum(axis=-1)
-    return np.minimum(idx, probs.shape[-1] - 1)
-
-
 def sample_goals(shape: tuple[int, ...] | int, rng: RngLike) -> np.ndarray:
     """Fictitious goals: uniform under pi_0 for the receiver (``u >= 1/2`` is DOWN for uniforms)."""
     shape = (shape,) if isinstance(shape, int) else tuple(shape)
-    return (_uniforms(rng, shape) >= 0.5).astype(np.int64)
+    return (uniforms(rng, shape) >= 0.5).astype(np.int64)
 
 
 # ---------------------------------------------------------------------------------------- receiver's belief
@@ -359,7 +336,7 @@ def sample_receiver_tokens(
     had the receiver stood on ``receiver_prev``: the core's rule (delivered when ``u < p_deliver``)."""
     sender_action = np.asarray(sender_action)
     p = maze.p_deliver[np.asarray(sender_prev), np.asarray(receiver_prev), sender_action]
-    return (ACTION_TOKEN[sender_action] * (_uniforms(rng, p.shape) < p)).astype(np.int8)
+    return (ACTION_TOKEN[sender_action] * (uniforms(rng, p.shape) < p)).astype(np.int8)
 
 
 def receiver_action_posterior(maze: Maze, prev: np.ndarray, cell: np.ndarray) -> np.ndarray:

@@ -12,15 +12,14 @@ Cells are indexed row-major in each room: ``sender cell = y * sender_length + x`
 
 from __future__ import annotations
 
-import functools
-import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import NamedTuple, TypeVar
+from typing import NamedTuple
 
 import numpy as np
 
+from sb3_ctd.maze.cache import read_only
 from sb3_ctd.maze.config import CORRIDOR, ROWS, Cell, PBMazeConfig
 
 #: The two agents, in the order of joint actions ``(sender, receiver)``.
@@ -107,29 +106,6 @@ class MazeTables:
             np.arange(maze.n_sender_cells)[:, None], np.arange(maze.n_receiver_cells)[None, :]
         )
         return read_only(maze.token_probabilities(*cells))
-
-
-def read_only(array: np.ndarray) -> np.ndarray:
-    """``array``, marked read-only (a cached table is shared by every reader)."""
-    array.setflags(write=False)
-    return array
-
-
-_T = TypeVar("_T")
-
-
-def per_maze(compute: Callable[[Maze], _T]) -> Callable[[Maze], _T]:
-    """``compute``, memoised per :class:`Maze` object (weakly: an entry goes with its maze), so that
-    every reader of one maze (the env, the learners, the belief) shares one computed table."""
-    memo: weakref.WeakKeyDictionary[Maze, _T] = weakref.WeakKeyDictionary()
-
-    @functools.wraps(compute)
-    def cached(maze: Maze) -> _T:
-        if maze not in memo:
-            memo[maze] = compute(maze)
-        return memo[maze]
-
-    return cached
 
 
 @dataclass(frozen=True, eq=False)

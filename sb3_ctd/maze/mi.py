@@ -15,8 +15,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from sb3_ctd.maze.cache import per_maze, read_only
 from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import N_ACTIONS, Maze, per_maze, read_only
+from sb3_ctd.maze.core import N_ACTIONS, Maze
 
 _TINY = 1e-12
 

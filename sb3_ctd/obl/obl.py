@@ -16,10 +16,10 @@ from sb3_ctd.maze.belief import (
     fictitious_states_for_sender,
     receiver_belief_init,
     receiver_belief_step,
-    sample_categorical,
 )
 from sb3_ctd.maze.core import AGENTS, Maze, MazeState
 from sb3_ctd.maze.mi import mi_rewards
+from sb3_ctd.maze.sampling import sample_categorical
 
 
 class OBL(RecurrentQAlgorithm):
