@@ -259,6 +259,7 @@ class ProgressLogCallback(EpisodeCallback):
         self.write = write
         self.evaluator = evaluator
         self._done_at_start = 0
+        self._last_written: int | None = None
 
     def _done(self) -> int:
         return self.n_episodes if self.total[0] == "episodes" else self.num_timesteps
@@ -266,12 +267,18 @@ class ProgressLogCallback(EpisodeCallback):
     def _on_training_start(self) -> None:
         super()._on_training_start()
         self._done_at_start = self.n_episodes if self.total[0] == "episodes" else self.model.num_timesteps
+        self._last_written = None
 
     def _on_episodes(self) -> bool:
-        self.write(self.line())
+        self._write()
         return True
 
     def _on_training_end(self) -> None:
+        if self._last_written != self._done():  # a run that ends on a line's episode has said it
+            self._write()
+
+    def _write(self) -> None:
+        self._last_written = self._done()
         self.write(self.line())
 
     def line(self) -> str:
