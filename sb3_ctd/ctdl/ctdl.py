@@ -20,21 +20,11 @@ class CTDL(MIShapingAlgorithm, OBL):
     evenly over the two hints, the maximum being log2(3) bits). ``alpha`` adds an entropy bonus.
     The MI reward enters OBL's fictitious rewards too.
 
-    The learning rate and the epsilon are CTDL's own defaults, not the paper's (1e-4, no epsilon).
-    They were chosen on MPBMaze at noise 0.5 (seeds 0-7, 3 000 episodes, the package's replay ratio
-    of one update every 2 episodes), where the MI reward ranks the perfect booth, two steps away,
-    only some 10% above the costly one, one step away, and on SPBMaze's discovery
-    (``docs/results.md``):
-
-    - at 1e-4 the values are still short-sighted when the sender commits to a booth, and it stays
-      on the first one it camps on, with or without epsilon;
-    - at 1e-3 it leaves the costly booth for the perfect one only while it still explores: with
-      no epsilon, or epsilon gone after 10 000 steps, most seeds stay on the costly booth; with
-      epsilon 0.4 decaying over 40 000 steps, every seed moves to the perfect booth;
-    - epsilon then ends at 0, and the learning rate drops to the paper's 1e-4 with it: on SPBMaze
-      a floor of 0.05, or 1e-3 kept after epsilon ended, made the greedy sender take detours or
-      leave its booth in up to half the evaluations of a 2 000-episode stretch long after it had
-      discovered the channel, which the paper's settings never did.
+    The learning rate and the epsilon are CTDL's own defaults, not the paper's (1e-4, no epsilon):
+    epsilon-uniform play on top of the Boltzmann behaviour at a higher learning rate lets the
+    sender leave a booth it first camps on for one that informs more (MPBMaze), and both end
+    together, epsilon at 0 and the learning rate at the paper's 1e-4, so that the greedy sender
+    then holds the booth it found (docs/algorithms/ctdl.md has the measurements).
 
     :param beta: MI reward factor (the paper: 2.0).
     :param kappa: MI loss factor (the paper: 1.0).

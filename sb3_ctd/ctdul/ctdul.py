@@ -88,9 +88,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
         the paper's IQL + MI + DIAL ablation).
     :param dial: DIAL's updates and hints after the switch (False: the OBL + MI, then IQL ablation).
-    :param iql_n_steps: length of the IQL targets' reward sums (20: Monte-Carlo within an episode).
-        5 solved a layout of our own in 4 of 4 seeds (the default: 2) but SPBMaze in 4 of 6
-        (the default: 6 of 6; ``docs/results.md``).
+    :param iql_n_steps: length of the IQL targets' reward sums after the switch (20: Monte-Carlo
+        within an episode; shorter sums bootstrap on the cell a walk reaches instead of valuing it
+        by the exit the behaviour took).
     :param utilization_beta: the MI reward's weight after the switch (0: the task reward only).
     :param utilization_mi_agents: who is paid that MI reward: ``"both"`` (the team reward, as in
         discovery) or ``"sender"`` (the sender alone, so that it keeps coming to its booth while
@@ -103,20 +103,13 @@ class CTDUL(DIALAlgorithm, CTDL):
         staying on the booths after the message).
     :param early_delivery: the delivery bonus shrinks linearly with the step of the delivery, to 0
         at the episode limit: a message is worth the time left to use it, so the sender is paid
-        to deliver early rather than merely to deliver. Chosen on SPBMaze seeds 0-3 at 10 000
-        episodes: 2 of 4 seeds solved with it, 1 of 4 with a flat bonus (``docs/results.md``).
+        to deliver early rather than merely to deliver.
     :param bonus_at_exit: pay the delivery bonus on the step the receiver exits after the
         delivery instead of on the delivery itself: meeting and then camping on the booths
         earns nothing, meeting and then taking an exit earns the bonus (and the exit's reward).
-        Off by default: on the one camping seed it was tried on, the agents stopped meeting
-        instead (``docs/results.md``).
     :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
-        discovery (0, the default: Boltzmann play only, as the paper). Where the booth is a long
-        walk from the sender (a layout of our own: 6 steps, in an alcove), Boltzmann play at
-        temperature 0.1 held the live channel in neither of 2 seeds within 5 000 episodes, while
-        epsilon 0.4 -> 0.05 (held for ``exploration_repeat``) found and held it in both.
-        On SPBMaze it solved 4 of 4 seeds as the defaults do (``docs/results.md``); not the
-        default, because on the far-booth layout utilization then failed.
+        discovery (0: Boltzmann play only, as in the paper), held for ``exploration_repeat``
+        steps: it helps the sender find a booth that is a long walk away.
     :param discovery_final_eps: the floor of epsilon during discovery.
     :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
     :param exploration_initial_eps: epsilon at the switch.
@@ -124,13 +117,10 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param exploration_decay: epsilon falls by this much per env step after the switch.
     :param exploration_repeat: temporally-extended epsilon (after the switch, and in discovery when
         its epsilon is on): an exploratory action is held for ``n ~ Zeta(exploration_repeat)``
-        steps (None: one step). A receiver that has learned to wait after one token must walk
-        several cells to find the exit it means; with one-step epsilon one SPBMaze seed of four
-        never did. Chosen on SPBMaze seeds 0-3: 4 of 4 solved within 20 000 episodes with 2.0,
-        3 of 4 without; 1.5 (longer holds) solved more seeds of two layouts of our own, and
-        SPBMaze's later (``docs/results.md``).
-    :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4: every CTDUL result
-        was measured with it; CTDL's own default of 1e-3 was chosen for CTDL alone).
+        steps (None: one step), so that a receiver that has learned to wait after a token also
+        walks the several cells to the exit the token means.
+    :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4; CTDL's own default
+        does not apply to CTDUL).
     :param final_learning_rate: None (the default): ``learning_rate`` throughout; a number: the
         base learner's step schedule (CTDL's default drops to 1e-4 after its exploration).
     :param beta: MI reward factor during discovery (the paper: 2.0).

@@ -102,9 +102,7 @@ class DIALAlgorithm(RecurrentQAlgorithm):
     :param dial_buffer_size: capacity of DIAL's replay in transitions (whole episodes in which at
         least one message was delivered).
     :param dial_batch_size: episodes per DIAL update (one with every gradient update).
-    :param dru_sigma: std of the DRU's training noise (the paper does not give it; 0.5 with
-        ``message_scale=5`` is what the utilization results in ``docs/results.md`` were measured
-        with).
+    :param dru_sigma: std of the DRU's training noise (the paper does not give it).
     :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
         small message move the receiver's input further, so a goal-dependent message forms from
         messages near 0).

@@ -20,13 +20,11 @@ class IQL(RecurrentQAlgorithm):
     ``gym.make("sb3_ctd/SPBMaze-v0", use_intermediate_reward=True)``; in the CLI it is ``iql_ir``.
 
     Its targets are ``n_steps = 20`` step returns by default: Monte-Carlo returns within PBMaze's
-    20-step episodes, not the paper's one-step targets (``n_steps=1`` restores them). With one-step
-    targets and this package's replay ratio (one update every 2 episodes, the paper's is one per
-    env step), the receiver, which cannot read the goal, sees every action worth ~0.25: the max in
-    each bootstrap then inflates waiting above exiting (Q ~0.31 for all actions) and the greedy
-    receiver stops leaving by an exit (3 seeds x 5 000 episodes: left in 1 of 3). Monte-Carlo
-    targets have no bootstrapped max: it leaves in 6 of 6 seeds, as the paper's IQL does (return 0.25);
-    ``docs/results.md`` has the curves.
+    20-step episodes, not the paper's one-step targets (``n_steps=1`` restores them). At this
+    package's replay ratio (one update every 2 episodes, the paper's is one per env step), one-step
+    targets let the max in each bootstrap inflate waiting above exiting for the receiver, which
+    cannot read the goal, so that it stops leaving by an exit; Monte-Carlo targets have no
+    bootstrapped max (docs/algorithms/iql.md has the measurements).
 
     :param exploration_initial_eps: epsilon once ``learning_starts`` steps of random play are over
         (the paper: 1.0).

@@ -93,8 +93,7 @@ class PBMazeConfig:
     :param booth_cost_per: what a booth's ``cost`` is charged for: ``"step"`` (every step the
         sender stands on the booth, the paper's "cost of using the booth") or ``"hint"`` (every HINT
         taken on it). Under ``"hint"`` a sender that does not hint uses a costly booth for free,
-        while the MI reward (uniform p(a)) still pays for standing on it (``docs/results.md``,
-        MPBMaze).
+        while the MI reward (uniform p(a)) still pays for standing on it.
     :param episode_limit: steps before the episode is truncated.
     """
 

@@ -36,13 +36,9 @@ class QMIX(GlobalStateAlgorithm, IQL):
 
     or its ``n_steps`` version.
 
-    ``n_steps`` defaults to 20, as in IQL: Monte-Carlo returns within the 20-step episodes. This
-    keeps QMIX comparable with this package's IQL, whose receiver stopped exiting with one-step
-    targets at this package's replay ratio (one update every 2 episodes, not one per env step),
-    because the max in every bootstrap inflated waiting. With 20-step sums no target reaches past
-    an episode's end, so the target networks and target mixer do not enter the default targets;
-    ``n_steps=1`` gives the paper's one-step QMIX targets (the tests check QMIX's two-step game with
-    them).
+    ``n_steps`` defaults to 20, as in IQL (:class:`~sb3_ctd.iql.IQL` says why): Monte-Carlo returns
+    within the 20-step episodes, so the target networks and target mixer do not enter the default
+    targets; ``n_steps=1`` gives the paper's one-step QMIX targets.
 
     :param learning_rate: Adam's learning rate (the paper's QMIX: 5e-4).
     :param n_steps: length of the TD targets' reward sums (20: Monte-Carlo within an episode).
