@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import MI_NOISELESS, spbmaze
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import DQN, PPO
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -18,10 +19,6 @@ from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.envs.wrappers import JointActionWrapper, MIRewardWrapper, SingleAgentView, as_action
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT
-
-
-def spbmaze() -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0")
 
 
 def check_wrapped(env: gym.Env) -> None:
@@ -135,17 +132,27 @@ def test_a_recurrent_partner_carries_its_state_over_the_episode():
 
 @pytest.mark.parametrize("algo", [PPO, RecurrentPPO])
 def test_sb3_models_as_partners(algo):
-    policy = "MlpLstmPolicy" if algo is RecurrentPPO else "MlpPolicy"
+    """The view plays the model's deterministic action for the receiver (its recurrent state carried
+    over the episode): the central env stepped with those actions sees the same everything."""
+    recurrent = algo is RecurrentPPO
+    policy = "MlpLstmPolicy" if recurrent else "MlpPolicy"
     receiver = algo(policy, SingleAgentView(spbmaze(), "receiver"), n_steps=16, batch_size=16, seed=0)
     view = SingleAgentView(spbmaze(), "sender", partner=receiver)
-    view.reset(seed=0)
-    steps = 0
-    done = False
+    central = PBMazeEnv()
+    obs, _ = view.reset(seed=0)
+    cobs, _ = central.reset(seed=0)
+    rng = np.random.default_rng(0)
+    state, start, done = None, np.ones(1, dtype=bool), False
     while not done:
-        *_, terminated, truncated, info = view.step(view.action_space.sample())
-        steps += 1
+        kwargs = {"state": state, "episode_start": start} if recurrent else {}
+        action, state = receiver.predict(cobs["receiver"], deterministic=True, **kwargs)
+        start = np.zeros(1, dtype=bool)
+        sender_action = int(rng.integers(7))
+        obs, reward, terminated, truncated, info = view.step(sender_action)
+        cobs, creward, cterm, ctrunc, cinfo = central.step((sender_action, int(action)))
+        assert np.array_equal(obs, cobs["sender"]) and reward == creward
+        assert (terminated, truncated) == (cterm, ctrunc) and info["receiver_pos"] == cinfo["receiver_pos"]
         done = terminated or truncated
-    assert 1 <= steps <= 20 and set(info) >= {"mi", "receiver_pos"}
 
 
 def test_random_partner_is_seeded_by_reset():
@@ -268,7 +275,7 @@ STACKS = {
 def test_mi_reward_is_added_on_every_stack(make, actions):
     shaped, plain = shaped_and_plain(make, actions, beta=1.5)
     mis = [info["mi"] for *_, info in plain]
-    assert max(mis) == pytest.approx(1.1488, abs=1e-4)  # the trajectories do use the channel
+    assert max(mis) == pytest.approx(MI_NOISELESS, abs=1e-12)  # the trajectories do use the channel
     for (r, term, trunc, info), (r0, term0, trunc0, info0) in zip(shaped, plain):
         assert r == pytest.approx(r0 + 1.5 * info0["mi"]) and info["task_reward"] == r0
         assert (term, trunc) == (term0, trunc0)
@@ -279,8 +286,9 @@ def test_mi_reward_on_a_costly_booth_is_shaped_on_top_of_the_cost():
     env.reset(seed=0)
     env.step((RIGHT, LEFT))  # both on booths: the costly one (4, 1)
     _, reward, *_, info = env.step((HINT_UP, NOOP))
-    assert info["task_reward"] == pytest.approx(-0.4) and reward == pytest.approx(-0.4 + 2 * info["mi"])
-    assert info["mi"] > 1
+    # the costly booth is noiseless: the MI of a perfect channel, on top of the booth's cost
+    assert info["mi"] == pytest.approx(MI_NOISELESS, abs=1e-12)
+    assert info["task_reward"] == pytest.approx(-0.4) and reward == pytest.approx(-0.4 + 2 * MI_NOISELESS)
 
 
 @pytest.mark.parametrize("beta", [float("nan"), float("inf"), "2", None, True, [2.0]])

@@ -8,6 +8,7 @@ from collections import defaultdict
 import numpy as np
 import pytest
 import torch
+from helpers import MI_NOISELESS
 
 from sb3_ctd.maze.config import Booth, PBMazeConfig
 from sb3_ctd.maze.core import HINT_DOWN, HINT_UP, N_ACTIONS, Maze, MazeState
@@ -43,12 +44,19 @@ def test_noisy_booth_reference_values(noise, expected):
 @pytest.mark.parametrize(
     "config", [PBMazeConfig.spbmaze(), PBMazeConfig.mpbmaze(noise=0.3)], ids=["spb", "mpb"]
 )
-def test_mi_is_zero_exactly_off_the_channel(config):
+def test_mi_is_zero_exactly_off_the_channel_and_the_booths_value_on_it(config):
     maze = Maze.from_config(config)
     table = mi_reward_table(maze)
     assert table.shape == (maze.n_sender_cells, maze.n_receiver_cells)
     assert (table[~maze.live] == 0).all()
-    assert (table[maze.live] > 0.4).all()
+    # on the channel: the reference value of the sender's booth (1.1488 noiseless, 0.6701 at 0.3)
+    reference = {0.0: MI_NOISELESS, 0.3: 0.6701}
+    live = np.argwhere(maze.live)
+    assert len(live) == len(config.booths)  # one live state per booth: the receiver on its own
+    for s, r in live:
+        booth = config.booths[maze.booth_id[s]]
+        assert maze.receiver_xy(r) == config.receiver_booth
+        assert table[s, r] == pytest.approx(reference[booth.noise], abs=1e-4)
 
 
 def brute_force_mi(maze: Maze, sender: int, receiver: int, policy: np.ndarray, receiver_action: int) -> float:

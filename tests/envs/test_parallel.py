@@ -46,7 +46,11 @@ def test_spaces_metadata_and_state():
         assert env.action_space(agent) == spaces.Discrete(7)
     obs, infos = env.reset(seed=0)
     assert env.agents == AGENTS and set(obs) == set(infos) == set(AGENTS)
-    assert env.state_space.contains(env.state()) and env.state().shape == (8,)
+    goal_up = infos["sender"]["goal"] == "up"
+    # sender (4, 1) of x 0..7, receiver (2, 1) of x 0..4, the goal one-hot, token 0, t 0
+    expected = [4 / 7, 0.5, 0.5, 0.5, float(goal_up), float(not goal_up), 0.0, 0.0]
+    np.testing.assert_allclose(env.state(), expected, rtol=1e-6)
+    np.testing.assert_array_equal(env.state(), central.maze.global_state(env.env.maze_state))
     with pytest.raises(ValueError, match="agent"):
         env.observation_space("listener")
     with pytest.raises(ValueError, match="agent"):
@@ -146,7 +150,21 @@ def test_reset_seeding_and_render():
         return frames
 
     frames = run(3)
-    assert frames == run(3) and all(isinstance(f, str) for f in frames)
+    assert frames == run(3)
+    # the frames are the central env's after the same steps
+    central = PBMazeEnv(PBMazeConfig.mpbmaze(noise=0.5), render_mode="ansi")
+    central.reset(seed=3)
+    expected, done = [central.render()], False
+    for _ in range(15):
+        if done:
+            central.reset()
+        *_, terminated, truncated, _ = central.step((HINT_DOWN if len(expected) % 2 else UP, LEFT))
+        done = terminated or truncated
+        expected.append(central.render())
+    assert frames == expected and len(set(frames)) > 1
     image = PBMazeParallelEnv(render_mode="rgb_array")
     image.reset(seed=0)
-    assert image.render().ndim == 3
+    picture = PBMazeEnv(render_mode="rgb_array")
+    picture.reset(seed=0)
+    np.testing.assert_array_equal(image.render(), picture.render())
+    assert image.render().shape == (3 * 24, (8 + 1 + 5) * 24, 3)

@@ -1,5 +1,6 @@
 """The env's scalar step is the core's ``Maze.step``: every state, every joint action, every outcome
-(and the ``maze_state`` setter that puts an episode in a chosen state, which the check needs).
+(and the ``maze_state`` setter that puts an episode in a chosen state, which the check needs), and
+random trajectories of whole episodes, the env's own random draws included.
 
 The env keeps a table-driven fast path of its own, so this checks it exhaustively against the one
 source of truth for the dynamics: each state an episode can be in (sender cell, receiver cell,
@@ -8,6 +9,7 @@ goal, token, step), each of the 49 joint actions, with a fixed uniform for the d
 
 from __future__ import annotations
 
+import copy
 import itertools
 
 import numpy as np
@@ -96,6 +98,51 @@ def test_every_state_and_joint_action_steps_as_the_core(config):
     ).any()
     # the env draws its uniform only when delivery is uncertain, as its fast path promises
     assert draws.draws == int(((p > 0) & (p < 1)).sum())
+
+
+@pytest.mark.parametrize(
+    ("config", "noisy_path"),
+    [
+        (PBMazeConfig.spbmaze(), False),
+        (
+            PBMazeConfig.spbmaze(booths=(Booth((7, 1), cost=0.2, noise=0.5),), use_intermediate_reward=True),
+            True,
+        ),
+        (PBMazeConfig.mpbmaze(noise=0.3), False),  # its noisy booth is an alcove, off the biased walk
+        (PBMazeConfig.spbmaze(reinit_decoys=True, decoys=3), False),
+    ],
+    ids=["spb", "noisy-costly-ir", "mpb", "reinit"],
+)
+def test_env_agrees_with_the_batched_core_step_for_step(config, noisy_path):
+    """Random trajectories: the env and ``Maze.step`` fed the same uniforms give the same everything."""
+    env = PBMazeEnv(config)
+    rng = np.random.default_rng(0)
+    # biased towards the booths (sender right, receiver left) so that the channel is used often
+    p_sender, p_receiver = [0.05, 0.35, 0.05, 0.05, 0.1, 0.2, 0.2], [0.3, 0.25, 0.1, 0.1, 0.15, 0.05, 0.05]
+    delivered = dropped = exits = 0
+    for episode in range(40):
+        obs, _ = env.reset(seed=episode)
+        maze, state = env.maze, env.maze_state
+        done = False
+        while not done:
+            action = np.array([rng.choice(7, p=p_sender), rng.choice(7, p=p_receiver)])
+            # the env draws its drop uniform from np_random only when 0 < p < 1; a copy sees the same draw
+            uniform = copy.deepcopy(env.np_random).random()
+            out = maze.step(state, action[0], action[1], uniform)
+            obs, reward, terminated, truncated, info = env.step(action)
+            dropped += bool(maze.p_deliver[state.sender, state.receiver, action[0]] > 0 and not out.delivered)
+            state = out.state
+            assert tuple(map(int, env.maze_state)) == tuple(map(int, state))
+            assert reward == pytest.approx(float(out.reward))
+            assert (terminated, truncated) == (out.terminated, out.truncated)
+            assert info["message_delivered"] == out.delivered
+            assert np.array_equal(obs["sender"], maze.sender_observation(state.sender, state.goal))
+            assert np.array_equal(obs["receiver"], maze.receiver_observation(state.receiver, state.token))
+            delivered += info["message_delivered"]
+            exits += terminated
+            done = terminated or truncated
+    assert delivered > 0 and exits > 0  # the trajectories did reach the channel and the exits
+    assert (dropped > 0) == noisy_path  # the env's own random draws were exercised where there is noise
 
 
 def test_maze_state_setter_starts_from_the_given_state():

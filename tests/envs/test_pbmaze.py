@@ -1,35 +1,31 @@
-"""PBMazeEnv: the central Gymnasium env, driven through its public API, and its agreement with the core."""
+"""PBMazeEnv: the central Gymnasium env driven through its public API, and its info dict (quick to
+deep-copy, as SB3's DummyVecEnv does every step). Its agreement with the core, step for step, is
+in ``test_pbmaze_matches_core.py``."""
 
 from __future__ import annotations
 
 import copy
+import json
+import pickle
 import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
+from helpers import MI_NOISELESS, TO_BOOTHS, reset_with_goal
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd.envs.pbmaze import PBMazeEnv
-from sb3_ctd.maze.config import Booth, PBMazeConfig
-from sb3_ctd.maze.core import DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
+from sb3_ctd.envs.pbmaze import PBMazeEnv, Position, StepInfo
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import DOWN, GOAL_DOWN, GOAL_UP, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
+from sb3_ctd.registry import make_env
 
 RESET_KEYS = {"sender_pos", "receiver_pos", "goal", "channel_live", "booth"}
 STEP_KEYS = RESET_KEYS | {"mi", "mi_table", "message_delivered"}
-MI_NOISELESS = 1.1488
-#: SPBMaze: both agents to their booths (sender RIGHT x3, receiver LEFT x2)
-TO_BOOTHS = [(RIGHT, LEFT), (RIGHT, LEFT), (RIGHT, NOOP)]
-
-
-def reset_with_goal(env: PBMazeEnv, goal: str) -> tuple[dict, dict]:
-    """Reset with the first seed whose goal is ``goal`` (the goal is drawn at reset)."""
-    for seed in range(100):
-        obs, info = env.reset(seed=seed)
-        if info["goal"] == goal:
-            return obs, info
-    raise AssertionError("no seed gives that goal")
+#: p(token | action) off the channel: every action sends nothing
+DEAD_TABLE = [[1.0, 0.0, 0.0]] * 7
 
 
 def play(env: PBMazeEnv, actions) -> list[tuple]:
@@ -40,16 +36,22 @@ def token(obs: dict) -> float:
     return obs["receiver"][-1]
 
 
-def test_info_keys_on_reset_and_step():
+@pytest.mark.parametrize("goal", ["up", "down"])
+def test_info_keys_and_values_on_reset_and_step(goal):
     env = PBMazeEnv()
-    _, info = env.reset(seed=0)
+    obs, info = reset_with_goal(env, goal)
     assert set(info) == RESET_KEYS
     assert info["sender_pos"] == (4, 1) and info["receiver_pos"] == (2, 1)
-    assert info["goal"] in ("up", "down") and info["channel_live"] is False and info["booth"] is None
+    assert info["channel_live"] is False and info["booth"] is None
+    # the goal the info names is the one the sender sees: its last two entries, one-hot (up, down)
+    assert info["goal"] == goal and obs["sender"][-2:].tolist() == ([1, 0] if goal == "up" else [0, 1])
+    assert env.maze_state.goal == (GOAL_UP if goal == "up" else GOAL_DOWN)
     _, _, _, _, info = env.step(np.array([RIGHT, LEFT]))
     assert set(info) == STEP_KEYS
-    assert info["mi_table"].shape == (7, 3) and isinstance(info["mi"], float)
-    assert isinstance(info["message_delivered"], bool)
+    assert info["sender_pos"] == (5, 1) and info["receiver_pos"] == (1, 1) and info["goal"] == goal
+    # off the channel: no MI, no message, every action's token is 0
+    assert info["mi"] == 0.0 and type(info["mi"]) is float  # a float: infos go into JSON logs
+    assert info["message_delivered"] is False and info["mi_table"].tolist() == DEAD_TABLE
 
 
 @pytest.mark.parametrize(
@@ -102,15 +104,10 @@ def test_hint_is_delivered_only_on_a_live_channel_and_the_token_is_transient():
     assert info["sender_pos"] == (7, 1) and info["receiver_pos"] == (0, 1)
     assert info["channel_live"] and info["booth"] == "booth" and info["mi"] == 0  # mi: the state acted in
     obs, _, _, _, info = env.step(np.array([HINT_UP, NOOP]))
-    assert (
-        token(obs) == -1 and info["message_delivered"] and info["mi"] == pytest.approx(MI_NOISELESS, abs=1e-4)
-    )
-    assert info["mi_table"][HINT_UP].tolist() == [0, 1, 0] and info["mi_table"][HINT_DOWN].tolist() == [
-        0,
-        0,
-        1,
-    ]
-    assert info["mi_table"][NOOP].tolist() == [1, 0, 0]
+    assert token(obs) == -1 and info["message_delivered"]
+    assert info["mi"] == pytest.approx(MI_NOISELESS, abs=1e-12)
+    table = info["mi_table"].tolist()
+    assert table[HINT_UP] == [0, 1, 0] and table[HINT_DOWN] == [0, 0, 1] and table[NOOP] == [1, 0, 0]
     obs, _, _, _, info = env.step(np.array([HINT_DOWN, NOOP]))
     assert token(obs) == 1
     obs, _, _, _, info = env.step(np.array([NOOP, NOOP]))  # a phone call is heard once
@@ -127,7 +124,9 @@ def test_hint_sent_on_the_booths_is_delivered_even_if_the_receiver_steps_off():
     play(env, TO_BOOTHS)
     obs, _, _, _, info = env.step(np.array([HINT_DOWN, RIGHT]))
     assert info["message_delivered"] and token(obs) == 1
-    assert info["receiver_pos"] == (1, 1) and not info["channel_live"] and info["mi"] > 1
+    # mi: the state acted in, live; channel_live: the state after the step, which is not
+    assert info["receiver_pos"] == (1, 1) and not info["channel_live"]
+    assert info["mi"] == pytest.approx(MI_NOISELESS, abs=1e-12)
 
 
 def test_cost_on_every_step_on_a_costly_booth():
@@ -209,51 +208,6 @@ def test_a_noisy_booth_drops_messages_at_its_rate():
             delivered.append(info["message_delivered"])
     n, p = len(delivered), 1 - noise
     assert abs(np.mean(delivered) - p) < 4 * np.sqrt(p * (1 - p) / n)
-
-
-@pytest.mark.parametrize(
-    ("config", "noisy_path"),
-    [
-        (PBMazeConfig.spbmaze(), False),
-        (
-            PBMazeConfig.spbmaze(booths=(Booth((7, 1), cost=0.2, noise=0.5),), use_intermediate_reward=True),
-            True,
-        ),
-        (PBMazeConfig.mpbmaze(noise=0.3), False),  # its noisy booth is an alcove, off the biased walk
-        (PBMazeConfig.spbmaze(reinit_decoys=True, decoys=3), False),
-    ],
-    ids=["spb", "noisy-costly-ir", "mpb", "reinit"],
-)
-def test_env_agrees_with_the_batched_core_step_for_step(config, noisy_path):
-    """Random trajectories: the env and ``Maze.step`` fed the same uniforms give the same everything."""
-    env = PBMazeEnv(config)
-    rng = np.random.default_rng(0)
-    # biased towards the booths (sender right, receiver left) so that the channel is used often
-    p_sender, p_receiver = [0.05, 0.35, 0.05, 0.05, 0.1, 0.2, 0.2], [0.3, 0.25, 0.1, 0.1, 0.15, 0.05, 0.05]
-    delivered = dropped = exits = 0
-    for episode in range(40):
-        obs, _ = env.reset(seed=episode)
-        maze, state = env.maze, env.maze_state
-        done = False
-        while not done:
-            action = np.array([rng.choice(7, p=p_sender), rng.choice(7, p=p_receiver)])
-            # the env draws its drop uniform from np_random only when 0 < p < 1; a copy sees the same draw
-            uniform = copy.deepcopy(env.np_random).random()
-            out = maze.step(state, action[0], action[1], uniform)
-            obs, reward, terminated, truncated, info = env.step(action)
-            dropped += bool(maze.p_deliver[state.sender, state.receiver, action[0]] > 0 and not out.delivered)
-            state = out.state
-            assert tuple(map(int, env.maze_state)) == tuple(map(int, state))
-            assert reward == pytest.approx(float(out.reward))
-            assert (terminated, truncated) == (out.terminated, out.truncated)
-            assert info["message_delivered"] == out.delivered
-            assert np.array_equal(obs["sender"], maze.sender_observation(state.sender, state.goal))
-            assert np.array_equal(obs["receiver"], maze.receiver_observation(state.receiver, state.token))
-            delivered += info["message_delivered"]
-            exits += terminated
-            done = terminated or truncated
-    assert delivered > 0 and exits > 0  # the trajectories did reach the channel and the exits
-    assert (dropped > 0) == noisy_path  # the env's own random draws were exercised where there is noise
 
 
 @pytest.mark.parametrize(
@@ -352,9 +306,16 @@ def test_good_action_forms(action):
 
 def test_state_and_render():
     env = PBMazeEnv(render_mode="ansi")
+    reset_with_goal(env, "down")
+    # sender (4, 1) of x 0..7, receiver (2, 1) of x 0..4, goal down, token 0, t 0 of 20
+    np.testing.assert_allclose(env.state(), [4 / 7, 0.5, 0.5, 0.5, 0.0, 1.0, 0.0, 0.0], rtol=1e-6)
+    env.step((RIGHT, LEFT))
+    env.step((RIGHT, LEFT))
+    env.step((RIGHT, NOOP))
+    env.step((HINT_UP, NOOP))  # delivered: the token -1 is in the state after the step
+    np.testing.assert_allclose(env.state(), [1.0, 0.5, 0.0, 0.5, 0.0, 1.0, -1.0, 4 / 20], rtol=1e-6)
+    assert env.state().dtype == np.float32 and env.state_space.contains(env.state())
     env.reset(seed=0)
-    state = env.state()
-    assert state.shape == env.state_space.shape and env.state_space.contains(state)
     text = env.render()
     assert text.splitlines()[1] == "....S..B#b.R.."
     image = PBMazeEnv(render_mode="rgb_array")
@@ -362,3 +323,49 @@ def test_state_and_render():
     assert image.render().shape == (3 * 24, (8 + 1 + 5) * 24, 3)
     with pytest.raises(ValueError, match="render_mode"):
         PBMazeEnv(render_mode="human")
+
+
+# ---------------------------------------------------------------------------- the info dict
+def step_info() -> StepInfo:
+    env = PBMazeEnv()
+    env.reset(seed=0)
+    return env.step((RIGHT, LEFT))[4]
+
+
+def test_info_is_a_plain_dict_of_the_same_keys_and_values():
+    info = step_info()
+    assert isinstance(info, dict) and isinstance(info, StepInfo)
+    assert info["sender_pos"] == (5, 1) and info["receiver_pos"] == (1, 1)
+    assert isinstance(info["sender_pos"], tuple) and info["sender_pos"].x == 5
+    plain = json.loads(json.dumps({k: v for k, v in info.items() if k != "mi_table"}))
+    assert plain["sender_pos"] == [5, 1] and plain["goal"] == info["goal"]
+    assert pickle.loads(pickle.dumps(info))["mi_table"].tolist() == info["mi_table"].tolist()
+
+
+def test_deep_copy_shares_only_what_cannot_change():
+    info = step_info()
+    info["terminal_observation"] = {"sender": np.zeros(3)}  # what a VecEnv adds in place
+    info["episode"] = {"r": 1.0, "l": 3}  # what Monitor adds
+    copied = copy.deepcopy(info)
+    assert type(copied) is StepInfo and copied.keys() == info.keys()
+    assert copied["sender_pos"] is info["sender_pos"] and copied["goal"] is info["goal"]
+    for key in ("mi_table", "terminal_observation", "episode"):
+        assert copied[key] is not info[key]
+    assert not np.shares_memory(copied["mi_table"], info["mi_table"])
+    assert copied["terminal_observation"]["sender"] is not info["terminal_observation"]["sender"]
+    np.testing.assert_array_equal(copied["mi_table"], info["mi_table"])
+    assert copied["episode"] == info["episode"]
+    copied["mi_table"][:] = 7.0  # the copy is independent of the original
+    assert info["mi_table"].max() == 1.0
+    assert copy.deepcopy(Position(1, 2)) == (1, 2)
+
+
+def test_a_dummy_vec_env_reports_the_same_infos():
+    venv = make_env("SPBMaze-v0", n_envs=2, seed=0)
+    venv.reset()
+    central = PBMazeEnv()
+    central.reset(seed=0)  # make_vec_env seeds env i with seed + i
+    _, _, _, infos = venv.step(np.array([(RIGHT, LEFT), (NOOP, NOOP)]))
+    *_, expected = central.step((RIGHT, LEFT))
+    assert infos[0]["sender_pos"] == expected["sender_pos"] and infos[0]["goal"] == expected["goal"]
+    np.testing.assert_array_equal(infos[0]["mi_table"], expected["mi_table"])

@@ -18,7 +18,7 @@ from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import LEFT, NOOP, RIGHT
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pettingzoo_supersuit_ppo.py"
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "pettingzoo_supersuit_ppo.py"
 CONFIGS = {"spb": PBMazeConfig.spbmaze(), "mpb": PBMazeConfig.mpbmaze(noise=0.3)}
 
 
@@ -69,8 +69,14 @@ def test_the_supersuit_recipe_trains_sb3_ppo():
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1)
     model.learn(256)
     assert model.num_timesteps >= 256
-    action, _ = model.predict(venv.reset(), deterministic=True)
-    assert action.shape == (2,) and np.all((action >= 0) & (action < 7))
+    # the VecEnv's two rows are the sender's and the receiver's padded observations of one maze
+    rows, _ = venv.venv.reset(seed=5)
+    central, _ = PBMazeEnv().reset(seed=5)
+    np.testing.assert_array_equal(rows[0], central["sender"])
+    np.testing.assert_array_equal(rows[1, :46], central["receiver"])
+    assert not rows[1, 46:].any()
+    action, _ = model.predict(rows, deterministic=True)
+    assert action.shape == (2,)
     venv.close()
 
 
