@@ -26,19 +26,17 @@ from typing import Any
 
 import torch as th
 
-from sb3_ctd import __version__, registry
+from sb3_ctd import __version__
 from sb3_ctd.common.callbacks import format_duration
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.maze.core import ACTION_NAMES
-from sb3_ctd.training import (
-    MAX_EVAL_ENVS,
-    PROG,
-    SettingsError,
-    TrainingInterrupted,
-    TrainSettings,
-    parse_kwargs,
-    train_run,
-)
+from sb3_ctd.registry.algorithms import ALGORITHMS
+from sb3_ctd.registry.envs import make_env
+from sb3_ctd.registry.loader import load_model
+from sb3_ctd.settings import PROG, SettingsError, TrainSettings, add_arguments, flag, from_args, parse_kwargs
+from sb3_ctd.training import MAX_EVAL_ENVS, TrainingInterrupted, train_run
+
+__all__ = ["EXPERIMENTS", "build_parser", "format_metrics", "main", "parse_kwargs"]
 
 #: ``sb3-ctd experiment NAME``: module path of a ``main(argv)`` and a help line. Experiments parse
 #: their own arguments (``sb3-ctd experiment NAME --help``).
@@ -59,22 +57,7 @@ EXIT_INTERRUPTED = 130
 
 # ---------------------------------------------------------------------------- train
 def _train(args: argparse.Namespace) -> int:
-    settings = TrainSettings(
-        algo=args.algo,
-        env_id=args.env,
-        seed=args.seed,
-        out=args.out,
-        episodes=args.episodes,
-        timesteps=args.timesteps,
-        env_kwargs=parse_kwargs(args.env_kwargs, "--env-kwargs"),
-        hyperparams=parse_kwargs(args.hyperparams, "--hyperparams"),
-        n_envs=args.n_envs,
-        eval_freq=args.eval_freq,
-        eval_episodes=args.eval_episodes,
-        checkpoint_freq=args.checkpoint_freq,
-        log_interval=args.log_interval,
-        progress_freq=args.progress_freq,
-    )
+    settings = from_args(TrainSettings, args)
     command = shlex.join([PROG, *args.argv])
     try:
         result = train_run(settings, verbose=args.verbose, progress_bar=args.progress, command=command)
@@ -123,10 +106,10 @@ def format_metrics(metrics: dict[str, Any]) -> str:
 def _evaluate(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise SettingsError("--episodes must be >= 1")
-    env_kwargs = parse_kwargs(args.env_kwargs, "--env-kwargs")
+    env_kwargs = parse_kwargs(args.env_kwargs, "env_kwargs")
     try:
-        env = registry.make_env(args.env, min(args.episodes, MAX_EVAL_ENVS), args.seed, env_kwargs)
-        model = registry.load_model(args.model, env)
+        env = make_env(args.env_id, min(args.episodes, MAX_EVAL_ENVS), args.seed, env_kwargs)
+        model = load_model(args.model, env)
     except ValueError as error:
         raise SettingsError(str(error)) from error
     metrics = evaluate(model, env, args.episodes, deterministic=not args.stochastic, seed=args.seed)
@@ -150,9 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    algos = "\n".join(
-        f"  {name:<8} {spec.label:<8} {spec.description}" for name, spec in registry.ALGORITHMS.items()
-    )
+    algos = "\n".join(f"  {name:<8} {spec.label:<8} {spec.description}" for name, spec in ALGORITHMS.items())
     train = commands.add_parser(
         "train",
         help="train an algorithm; resumes an interrupted run in the same --out",
@@ -162,47 +143,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=f"algorithms (name, label):\n{algos}",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    train.add_argument("algo", metavar="ALGO", help="algorithm name or label, any case (see below)")
-    _add_env_arguments(train)
-    budget = train.add_mutually_exclusive_group()
-    budget.add_argument(
-        "--episodes",
-        type=int,
-        default=12_000,
-        help="total training episodes (default: 12000, the paper's CTD)",
-    )
-    budget.add_argument("--timesteps", type=int, help="total env steps instead of episodes")
-    train.add_argument("--seed", type=int, required=True)
-    train.add_argument("--out", type=Path, required=True, metavar="DIR", help="run directory")
-    train.add_argument(
-        "--n-envs",
-        type=int,
-        default=8,
-        help="envs stepped in lockstep (default: 8; the updates per finished episode stay the same)",
-    )
-    train.add_argument(
-        "--hyperparams",
-        nargs="*",
-        metavar="K=V",
-        help="hyper-parameters, e.g. learning_starts=500 batch_size=16",
-    )
-    train.add_argument(
-        "--eval-freq", type=int, default=20, help="evaluate every E episodes (default: 20; 0: never)"
-    )
-    train.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation (default: 20)")
-    train.add_argument(
-        "--checkpoint-freq",
-        type=int,
-        default=500,
-        help="checkpoint every N episodes (default: 500; 0: never)",
-    )
-    train.add_argument("--log-interval", type=int, default=100, help="log training stats every N episodes")
-    train.add_argument(
-        "--progress-freq",
-        type=int,
-        default=200,
-        help="a progress line (stdout, DIR/progress.log) every N episodes (default: 200; 0: at the end)",
-    )
+    add_arguments(train, TrainSettings)  # every run setting, its default and its help: sb3_ctd.settings
     train.add_argument("--progress", action="store_true", help="show a progress bar over the episode budget")
     train.add_argument("-v", "--verbose", action="count", default=0, help="print the logs")
     train.set_defaults(handler=_train)
@@ -213,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Evaluate MODEL on ENV_ID and print the metrics (sb3_ctd.evaluate).",
     )
     evaluate_parser.add_argument("model", type=Path, metavar="MODEL.zip")
-    _add_env_arguments(evaluate_parser)
+    add_arguments(evaluate_parser, TrainSettings, only=("env_id", "env_kwargs"))
     evaluate_parser.add_argument(
         "--episodes", type=int, default=100, help="evaluation episodes (default: 100)"
     )
@@ -233,18 +174,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_env_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--env", required=True, metavar="ENV_ID", help="e.g. sb3_ctd/SPBMaze-v0 (or SPBMaze-v0)"
-    )
-    parser.add_argument(
-        "--env-kwargs",
-        nargs="*",
-        metavar="K=V",
-        help="env arguments, e.g. noise=0.3 use_intermediate_reward=true",
-    )
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0, or 2 for a user error)."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -258,8 +187,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     th.set_num_threads(1)  # one process per seed on a small machine: threads only contend
     try:
         return args.handler(args)
-    except SettingsError as error:
-        print(f"{PROG}: error: {' '.join(str(error).split())}", file=sys.stderr)
+    except SettingsError as error:  # it names a setting's field: the user typed its flag
+        print(f"{PROG}: error: {' '.join(error.render(flag).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; the same command resumes (finished runs are kept)", file=sys.stderr)

@@ -1,5 +1,6 @@
 """Each experiment command end to end with --quick on a tiny budget: data, summary and figure."""
 
+import csv
 import json
 
 import numpy as np
@@ -18,6 +19,16 @@ def _png(path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def eval_rows(run):
+    """A run directory's ``eval.csv``, numbers parsed (an empty cell, a metric not reached, is None:
+    what the result files write for it)."""
+    with (run / "eval.csv").open() as file:
+        return [
+            {k: None if v in ("", "None") else float(v) for k, v in row.items()}
+            for row in csv.DictReader(file)
+        ]
+
+
 def test_ctd_experiment(tmp_path):
     out = tmp_path / "ctd"
     assert main(["experiment", "ctd", *TINY, "--algos", "CTDL", "IQL", "--out", str(out)]) == 0
@@ -26,15 +37,18 @@ def test_ctd_experiment(tmp_path):
     assert result["optimal_steps_to_booth"] == 3
     assert result["seeds"] == [0]
     assert set(result["summary"]) == {"CTDL", "IQL"}
-    final = result["summary"]["CTDL"]["seeds"]["0"]["final"]
-    assert 16 - 3 <= final["episodes"] <= 16 + 2  # the last evaluation (every 3 episodes in --quick)
-    assert 0 <= final["steps_to_booth"] <= 20
     curves = result["curves"]
-    assert len(curves["CTDL"]["steps_to_booth"][0]) == len(curves["episodes"])
-    for run in ("ctdl", "iql"):
-        rows = (out / run / "seed_0" / "eval.csv").read_text().splitlines()
-        assert len(rows) >= 2  # header + evaluations every few episodes
-        assert (out / run / "seed_0" / "model.zip").exists()
+    for run, label in (("ctdl", "CTDL"), ("iql", "IQL")):
+        rows = eval_rows(out / run / "seed_0")
+        assert len(rows) >= 2 and (out / run / "seed_0" / "model.zip").exists()
+        # the summary and the curves are the run's own evaluations
+        final = result["summary"][label]["seeds"]["0"]["final"]
+        assert final["episodes"] == rows[-1]["episodes"]
+        assert 16 - 3 <= final["episodes"] <= 16 + 2  # the last evaluation (every 3 episodes in --quick)
+        for metric in ("steps_to_booth", "channel_live_fraction"):
+            assert final[metric] == rows[-1][metric]
+            assert curves[label][metric][0] == [row[metric] for row in rows]
+    assert curves["episodes"] == [row["episodes"] for row in eval_rows(out / "ctdl" / "seed_0")]
 
 
 def test_policy_at_booth_experiment_reuses_runs(tmp_path):
@@ -50,7 +64,13 @@ def test_policy_at_booth_experiment_reuses_runs(tmp_path):
     summary = result["summary"]
     for label in ("CTDL", "OBL+IR"):
         assert sum(summary[label]["mean"]) == pytest.approx(1.0, abs=1e-5)
-        assert set(summary[label]["per_seed"]["0"]) == {"up", "down"}
+        per_goal = summary[label]["per_seed"]["0"]
+        assert set(per_goal) == {"up", "down"}
+        # one seed: the bars are its distribution averaged over the two goals
+        by_goal = np.array(
+            [[per_goal[goal][action] for action in result["actions"]] for goal in ("up", "down")]
+        )
+        np.testing.assert_allclose(summary[label]["mean"], by_goal.mean(axis=0), rtol=1e-6)
 
 
 def test_booths_experiment(tmp_path):
@@ -62,10 +82,15 @@ def test_booths_experiment(tmp_path):
     assert result["booths"] == ["perfect", "costly", "noisy"]
     _png(out / "booth_curves.png")
     assert result["curves"] == str(out / "booth_curves.png")
-    for reward in ("task", "IR", "MI"):
+    for reward, run in (("task", "obl"), ("IR", "obl_ir"), ("MI", "ctdl")):
         summary = result["summary"][f"{reward}@0.5"]
         visits = summary["mean_visits"]
-        assert all(0 <= v <= 20 for v in visits.values())
+        # one seed: its visits over the last 10% of its evaluations (at least the last one)
+        rows = eval_rows(out / "noise_0.5" / run / "seed_0")
+        last = rows[-max(1, int(len(rows) * 0.1)) :]
+        for booth in result["booths"]:
+            expected = np.mean([row[f"booth_visits/{booth}"] for row in last])
+            assert visits[booth] == pytest.approx(expected)
         assert sum(visits.values()) <= 20
         for seed, since in summary["most_visited_since_per_seed"].items():
             assert (since is None) == (summary["most_visited_per_seed"][int(seed)] is None)
@@ -121,7 +146,7 @@ def test_booths_runs_only_the_rewards_asked_for():
 
 
 def test_experiment_hyperparams_must_be_key_value_pairs():
-    with pytest.raises(SettingsError, match="--hyperparams"):
+    with pytest.raises(SettingsError, match="hyperparams expects key=value pairs, got 'gradient_steps'"):
         _booths_args(["--hyperparams", "gradient_steps"])
 
 

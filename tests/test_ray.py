@@ -6,7 +6,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from test_cli_ux import eval_numbers, tiny
 
 from sb3_ctd.experiments.runner import TrainJob, run_jobs
 
@@ -20,11 +19,21 @@ def local_ray():
     ray.shutdown()
 
 
-def jobs(root: Path, seeds=(0, 1)) -> list[TrainJob]:
-    return [TrainJob(**vars(tiny(root / f"seed_{seed}", seed=seed)), label="IQL") for seed in seeds]
+@pytest.fixture
+def jobs(tiny_settings):
+    """``make(root, seeds)``: a tiny IQL run per seed in ``root/seed_S``."""
+
+    def make(root: Path, seeds=(0, 1)) -> list[TrainJob]:
+        return [
+            TrainJob(**vars(tiny_settings(root / f"seed_{seed}", seed=seed)), label="IQL") for seed in seeds
+        ]
+
+    return make
 
 
-def test_ray_trains_what_the_local_backend_trains_and_skips_finished_runs(tmp_path: Path, local_ray, capsys):
+def test_ray_trains_what_the_local_backend_trains_and_skips_finished_runs(
+    tmp_path: Path, local_ray, capsys, jobs, eval_numbers
+):
     local, remote = jobs(tmp_path / "local"), jobs(tmp_path / "ray")
     run_jobs(local, workers=1)
     results = run_jobs(remote, ray_address="local")

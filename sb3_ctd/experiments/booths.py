@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_ctd.experiments import plotting
+from sb3_ctd.experiments import plotting, presets
 from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
@@ -48,20 +48,19 @@ from sb3_ctd.experiments.runner import (
 )
 from sb3_ctd.maze.config import BOOTH_COST_PER, PBMazeConfig
 
-ENV_ID = "sb3_ctd/MPBMaze-v0"
-REWARDS = {"task": "obl", "IR": "obl_ir", "MI": "ctdl"}
+#: The preset (``presets/booths.toml``): the rewards, the noises, the budget and the hyper-parameters.
+PRESET = presets.load("booths")
+ENV_ID = PRESET.env_id
+#: Reward label -> the registry entry that learns with it, and its colour in the figures.
+REWARDS: dict[str, str] = {reward: entry["algorithm"] for reward, entry in PRESET.options["rewards"].items()}
+REWARD_COLOURS: dict[str, str] = {
+    reward: entry["colour"] for reward, entry in PRESET.options["rewards"].items()
+}
 #: The paper's learning rate and replay ratio (one update per env step of a 20-step episode) and
 #: epsilon-uniform exploration on top of OBL's Boltzmann behaviour, the same for the three rewards
 #: (CTDL's own default learning rate is 1e-3).
-HYPERPARAMS = {
-    "learning_rate": 1e-4,
-    "train_freq": 1,
-    "gradient_steps": 20,
-    "exploration_initial_eps": 0.4,
-    "exploration_final_eps": 0.05,
-    "exploration_decay": 3.5e-5,
-}
-NOISES = (0.1, 0.3, 0.5)
+HYPERPARAMS = PRESET.hyperparams
+NOISES: tuple[float, ...] = tuple(PRESET.options["noises"])
 #: The booth visits of a run: the mean over its last evaluations (this fraction of them).
 FINAL_FRACTION = 0.1
 
@@ -141,7 +140,8 @@ def plot_visit_curves(
             ax = axes[row][column]
             runs = curves[noise]
             x = next(iter(runs.values()))[0]
-            plotting.plot_curves(ax, x, {r: c[1][:, :, row] for r, c in runs.items()}, f"steps on {booth}")
+            by_reward = {r: c[1][:, :, row] for r, c in runs.items()}
+            plotting.plot_curves(ax, x, by_reward, f"steps on {booth}", colours=REWARD_COLOURS)
             ax.set_ylim(-0.5, limit + 0.5)
             if row == 0:
                 ax.set_title(f"noisy booth: noise {noise}")
@@ -169,7 +169,8 @@ def plot_booth_bars(
     fig, axes = plotting.figure(1, len(series), (4.2, 3.4), sharey=True)
     top = float(PBMazeConfig.mpbmaze().episode_limit)
     for ax, (noise, by_reward) in zip(axes[0], series.items()):
-        top = max(top, plotting.plot_bars(ax, booths, by_reward, "steps per episode on the booth"))
+        bars = plotting.plot_bars(ax, booths, by_reward, "steps per episode on the booth", REWARD_COLOURS)
+        top = max(top, bars)
         ax.set_title(f"noisy booth: noise {noise}")
     for ax in axes[0][1:]:
         ax.set_ylabel("")
@@ -181,7 +182,7 @@ def plot_booth_bars(
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-ctd experiment booths", description=__doc__.split("\n\n")[0])
-    add_common_arguments(parser, episodes=1_000, out="outputs/booths", hyperparams=HYPERPARAMS)
+    add_common_arguments(parser, PRESET)
     parser.add_argument(
         "--noises", nargs="+", type=float, default=list(NOISES), help="noise of the noisy booth"
     )
@@ -195,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--booth-cost-per",
         choices=BOOTH_COST_PER,
-        default="step",
+        default=PRESET.options["booth_cost_per"],
         help="charge the costly booth's cost per step on it (default) or per hint taken on it",
     )
     return parser
@@ -204,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     args = build_parser().parse_args(argv)
     args.rewards = [r for r in REWARDS if r in args.rewards]  # the table's order, each once
-    apply_quick(args, episodes=200)
+    apply_quick(args, PRESET)
     return args
 
 

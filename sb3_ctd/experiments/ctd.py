@@ -17,25 +17,25 @@ from typing import Any
 
 import numpy as np
 
-from sb3_ctd import registry
-from sb3_ctd.experiments import plotting
+from sb3_ctd.experiments import plotting, presets
 from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
     eval_curves,
     figure_title,
-    job_hyperparams,
+    roster_jobs,
     run_jobs,
     write_results,
 )
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import Maze
-from sb3_ctd.training import SettingsError
+from sb3_ctd.registry import algorithms as registry
+from sb3_ctd.settings import FIELD, SettingsError
 
-ENV_ID = "sb3_ctd/SPBMaze-v0"
-#: The paper's CTD figure (registry names; the figure and the JSON show their labels).
-DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "qmix", "maa2c", "si")
+#: The preset (``presets/ctd.toml``): budgets, env, and which of the roster leads.
+PRESET = presets.load("ctd")
+ENV_ID = PRESET.env_id
 METRICS = {
     "steps_to_booth": "steps to the booth",
     "channel_live_fraction": "live-channel fraction",
@@ -61,31 +61,16 @@ def metric(row: dict[str, float], name: str) -> float:
 
 
 def jobs_for(args: argparse.Namespace, algos: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
-    """The runs of ``algos`` (registry names or labels, any case) over ``--seeds``."""
+    """The runs of ``algos`` (registry names or labels, any case) over ``--seeds``, budgeted by the
+    ctd preset (``policy-at-booth`` shares these runs)."""
     if args.quick:
-        apply_quick(args, episodes=200)
+        apply_quick(args, PRESET)
         args.baseline_episodes = min(args.baseline_episodes or args.episodes, args.episodes)
-    baseline_episodes = args.baseline_episodes or args.episodes
     try:
         names = list(dict.fromkeys(registry.canonical_name(algo) for algo in algos))
     except ValueError as error:
-        raise SettingsError(f"--algos: {error}") from error
-    return [
-        TrainJob(
-            label=registry.label(name),
-            algo=name,
-            env_id=env_id,
-            seed=seed,
-            episodes=args.episodes if name == "ctdl" else baseline_episodes,
-            out=args.out / name / f"seed_{seed}",
-            hyperparams=job_hyperparams(args),
-            n_envs=args.n_envs,
-            eval_freq=args.eval_freq,
-            eval_episodes=args.eval_episodes,
-        )
-        for name in names
-        for seed in range(args.seeds)
-    ]
+        raise SettingsError(f"{FIELD}: {error}", "algos") from error
+    return roster_jobs(args, PRESET, names, env_id)
 
 
 def curves(jobs: Sequence[TrainJob]) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
@@ -154,28 +139,31 @@ def plot(
     return plotting.save(fig, path)
 
 
-def add_ctd_arguments(parser: argparse.ArgumentParser, algorithms: Sequence[str]) -> None:
-    """The options of the experiments on the CTD runs (``ctd`` and ``policy-at-booth`` share them)."""
-    add_common_arguments(parser, episodes=12_000, out="outputs/ctd")
+def add_ctd_arguments(parser: argparse.ArgumentParser, preset: presets.Preset) -> None:
+    """The options of the experiments on the CTD runs (``ctd`` and ``policy-at-booth`` share them);
+    ``--algos`` defaults to the preset's roster, as the registry has it now."""
+    add_common_arguments(parser, preset)
+    algorithms = preset.algorithms()
     names = ", ".join(f"{name} ({spec.label})" for name, spec in registry.ALGORITHMS.items())
     parser.add_argument(
         "--algos",
         nargs="+",
-        default=list(algorithms),
+        default=algorithms,
         metavar="ALGO",
         help=f"algorithms, by name or label in any case: {names} (default: {' '.join(algorithms)})",
     )
+    lead = ", ".join(registry.label(name) for name in sorted(PRESET.full_budget))
     parser.add_argument(
         "--baseline-episodes",
         type=int,
         default=None,
-        help="episodes of every algorithm but CTDL (default: --episodes): a cheaper no-discovery check",
+        help=f"episodes of every algorithm but {lead} (default: --episodes): a cheaper no-discovery check",
     )
 
 
 def build_parser(prog: str = "sb3-ctd experiment ctd") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
-    add_ctd_arguments(parser, DEFAULT_ALGORITHMS)
+    add_ctd_arguments(parser, PRESET)
     return parser
 
 

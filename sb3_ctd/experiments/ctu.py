@@ -9,7 +9,6 @@ staged check instead: both agents start on their booths, and IQL + DIAL is compa
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 import zipfile
 from collections.abc import Sequence
@@ -19,30 +18,29 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sb3_ctd import registry
 from sb3_ctd.common.save_util import read_saved_data
-from sb3_ctd.experiments import plotting
+from sb3_ctd.experiments import plotting, presets
 from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
     apply_quick,
     eval_curves,
     figure_title,
-    job_hyperparams,
+    roster_jobs,
     run_jobs,
     write_results,
 )
 from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.training import SettingsError
+from sb3_ctd.registry import algorithms as registry
+from sb3_ctd.settings import FIELD, SettingsError
 
-ENV_ID = "sb3_ctd/SPBMaze-v0"
-GIVEN_ENV_ID = "sb3_ctd/PBMaze-v0"
-#: The curves of each figure (registry names; the figure and the JSON show their labels).
-BASELINES = ("ctdul", "iql", "iql_ir", "obl", "qmix", "maa2c", "si")
-ABLATIONS = ("ctdul", "iql_mi_dial", "obl_dial", "ctdl_iql")
-GIVEN = ("iql", "dial")
-#: These train for --episodes; the others (baselines) for --baseline-episodes.
-FULL_BUDGET = {"dial", *ABLATIONS}
+#: The presets (``presets/ctu.toml``, ``presets/ctu_ablation.toml``): rosters, budgets, env.
+PRESET = presets.load("ctu")
+ABLATION_PRESET = presets.load("ctu_ablation")
+#: ``--channel-given`` (either figure): its roster, budgets and env (``ctu.toml``'s table).
+GIVEN_PRESET = presets.from_dict("channel_given", PRESET.options["channel_given"])
+ENV_ID = PRESET.env_id
+GIVEN_ENV_ID = GIVEN_PRESET.env_id
 METRICS = {
     "mean_return": "greedy task return",
     "train_return_mean": "running training return (IR included)",
@@ -56,33 +54,20 @@ SOLVED, SOLVED_RUN = 0.9, 5
 def channel_given_config() -> PBMazeConfig:
     """SPBMaze with both agents starting on their booths: the channel is given, only its use is
     to be learned."""
-    return dataclasses.replace(PBMazeConfig.spbmaze(), sender_start=(7, 1), receiver_start=(0, 1))
+    starts = GIVEN_PRESET.options["config"]
+    return PBMazeConfig.spbmaze(**{key: tuple(value) for key, value in starts.items()})
 
 
-def jobs_for(args: argparse.Namespace, names: Sequence[str]) -> list[TrainJob]:
-    if args.quick:
-        apply_quick(args, episodes=300)
-    env_id, env_kwargs = ENV_ID, {}
+def jobs_for(
+    args: argparse.Namespace, names: Sequence[str], preset: presets.Preset = PRESET
+) -> list[TrainJob]:
+    """The runs of ``names`` over ``--seeds``, budgeted by ``preset`` (``--channel-given``: by its
+    own table, on its maze)."""
+    apply_quick(args, preset)
     if args.channel_given:
-        env_id, env_kwargs = GIVEN_ENV_ID, {"config": channel_given_config().to_dict()}
-    baseline_episodes = args.baseline_episodes or args.episodes
-    return [
-        TrainJob(
-            label=registry.label(name),
-            algo=name,
-            env_id=env_id,
-            seed=seed,
-            episodes=args.episodes if name in FULL_BUDGET else baseline_episodes,
-            out=args.out / name / f"seed_{seed}",
-            env_kwargs=env_kwargs,
-            hyperparams=job_hyperparams(args),
-            n_envs=args.n_envs,
-            eval_freq=args.eval_freq,
-            eval_episodes=args.eval_episodes,
-        )
-        for name in names
-        for seed in range(args.seeds)
-    ]
+        env_kwargs = {"config": channel_given_config().to_dict()}
+        return roster_jobs(args, GIVEN_PRESET, names, env_kwargs=env_kwargs)
+    return roster_jobs(args, preset, names)
 
 
 def switch_episode(job: TrainJob) -> int | None:
@@ -158,15 +143,13 @@ def plot(
     return plotting.save(fig, path)
 
 
-def build_parser(
-    prog: str, episodes: int, out: str, baseline_episodes: int | None
-) -> argparse.ArgumentParser:
+def build_parser(prog: str, preset: presets.Preset) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
-    add_common_arguments(parser, episodes=episodes, out=out)
-    parser.set_defaults(eval_freq=100)
+    add_common_arguments(parser, preset)
     parser.add_argument(
         "--algos", nargs="+", default=None, help="a subset of the curves, by name or label (default: all)"
     )
+    baseline_episodes = preset.baseline_episodes
     parser.add_argument(
         "--baseline-episodes",
         type=int,
@@ -183,27 +166,30 @@ def build_parser(
 
 
 def chosen(args: argparse.Namespace, names: Sequence[str]) -> list[str]:
-    """The curves to run: ``names``, or the subset ``--algos`` asks for (names or labels)."""
+    """The curves to run: ``names`` (``--channel-given``: its roster), or the subset ``--algos``
+    asks for (names or labels)."""
     if args.channel_given:
-        names = GIVEN
+        names = GIVEN_PRESET.algorithms()
     if not args.algos:
         return list(names)
     try:
         asked = {registry.canonical_name(algo) for algo in args.algos}
     except ValueError as error:
-        raise SettingsError(f"--algos: {error}") from error
+        raise SettingsError(f"{FIELD}: {error}", "algos") from error
     if not asked <= set(names):
         known = ", ".join(f"{n} ({registry.label(n)})" for n in names)
         raise SettingsError(
-            f"--algos: {', '.join(sorted(asked - set(names)))} is not in this figure: {known}"
+            f"{FIELD}: {', '.join(sorted(asked - set(names)))} is not in this figure: {known}", "algos"
         )
     return [n for n in names if n in asked]
 
 
-def run(argv: Sequence[str] | None, name: str, names: Sequence[str], parser: argparse.ArgumentParser) -> dict:
+def run(argv: Sequence[str] | None, name: str, preset: presets.Preset) -> dict:
+    """The experiment of ``preset`` (``ctu`` or ``ctu_ablation``) with the arguments ``argv``."""
+    parser = build_parser(f"sb3-ctd experiment {name.replace('_', '-')}", preset)
     args = parser.parse_args(argv)
     start = time.perf_counter()
-    jobs = jobs_for(args, chosen(args, names))
+    jobs = jobs_for(args, chosen(args, preset.algorithms()), preset)
     run_jobs(jobs, args.workers, args.ray)
     x, data = curves(jobs)
     switches = sorted(s for s in (switch_episode(j) for j in jobs) if s is not None)
@@ -223,13 +209,11 @@ def run(argv: Sequence[str] | None, name: str, names: Sequence[str], parser: arg
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu", 12_000, "outputs/ctu", 3_000)
-    return run(argv, "ctu", BASELINES, parser)
+    return run(argv, "ctu", PRESET)
 
 
 def main_ablation(argv: Sequence[str] | None = None) -> dict:
-    parser = build_parser("sb3-ctd experiment ctu-ablation", 12_000, "outputs/ctu_ablation", None)
-    return run(argv, "ctu_ablation", ABLATIONS, parser)
+    return run(argv, "ctu_ablation", ABLATION_PRESET)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -13,29 +13,28 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from sb3_ctd.registry import algorithms as registry  # noqa: E402
+
 if TYPE_CHECKING:
     from matplotlib.artist import Artist
 
-#: One colour per algorithm label, stable across figures.
-COLOURS = {
-    "CTDL": "#d62728",
-    "IQL": "#1f77b4",
-    "IQL+IR": "#2ca02c",
-    "IQL+MI": "#ff7f0e",
-    "OBL": "#9467bd",
-    "OBL+IR": "#8c564b",
-    "QMIX": "#e377c2",
-    "MAA2C": "#bcbd22",
-    "SI": "#17becf",
-    "IQL+DIAL": "#393b79",
-    "CTDUL": "#000000",
-    "OBL+DIAL": "#8c6d31",
-    "CTDL+IQL": "#7b4173",
-    "IQL+MI+DIAL": "#fdae6b",
-    "task": "#7f7f7f",
-    "IR": "#2ca02c",
-    "MI": "#d62728",
-}
+
+class _RegistryColours(Mapping[str, str]):
+    """Label -> colour of every registered algorithm, read from the registry when asked (an
+    algorithm registered later has its colour too)."""
+
+    def __getitem__(self, label: str) -> str:
+        return registry.colours()[label]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(registry.colours())
+
+    def __len__(self) -> int:
+        return len(registry.colours())
+
+
+#: One colour per algorithm label, stable across figures: each registry entry's ``colour``.
+COLOURS: Mapping[str, str] = _RegistryColours()
 
 
 def mean_se(values: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -57,8 +56,10 @@ def plot_curves(
     ylabel: str,
     hline: float | None = None,
     hline_label: str = "",
+    colours: Mapping[str, str] = COLOURS,
 ) -> None:
-    """One mean curve per label with its standard-error band; ``curves[label]`` is ``(seeds, len(x))``.
+    """One mean curve per label with its standard-error band; ``curves[label]`` is ``(seeds, len(x))``,
+    drawn in ``colours[label]`` (default: the algorithm's, from the registry).
 
     The reference line ``hline`` is drawn dashed and beneath the curves, and earlier labels above
     later ones, so that the first curve (CTDL) stays visible where it meets the optimal line or a
@@ -68,7 +69,7 @@ def plot_curves(
         ax.axhline(hline, color="k", lw=1.2, ls="--", alpha=0.8, zorder=1, label=hline_label or None)
     for i, (label, values) in enumerate(curves.items()):
         mean, se = mean_se(values)
-        colour = COLOURS.get(label)
+        colour = colours.get(label)
         above = 3 + len(curves) - i
         ax.plot(x[: len(mean)], mean, label=label, color=colour, lw=1.8, zorder=above)
         ax.fill_between(x[: len(mean)], mean - se, mean + se, color=colour, alpha=0.2, lw=0, zorder=2)
@@ -82,8 +83,10 @@ def plot_bars(
     groups: Sequence[str],
     series: Mapping[str, np.ndarray],
     ylabel: str,
+    colours: Mapping[str, str] = COLOURS,
 ) -> float:
-    """Grouped bars: ``series[label]`` is ``(seeds, len(groups))``; bar = mean, error bar = s.e.
+    """Grouped bars: ``series[label]`` is ``(seeds, len(groups))``; bar = mean, error bar = s.e.,
+    in ``colours[label]`` (default: the algorithm's, from the registry).
 
     :return: the top of the highest error bar, so that a caller setting the y limit cuts none.
     """
@@ -93,7 +96,7 @@ def plot_bars(
     for i, (label, values) in enumerate(series.items()):
         mean, se = mean_se(values)
         offset = (i - (len(series) - 1) / 2) * width
-        ax.bar(positions + offset, mean, width, yerr=se, capsize=2, label=label, color=COLOURS.get(label))
+        ax.bar(positions + offset, mean, width, yerr=se, capsize=2, label=label, color=colours.get(label))
         top = max(top, float(np.nanmax(mean + se, initial=0.0)))
     ax.set_xticks(positions)
     ax.set_xticklabels(groups, rotation=0)

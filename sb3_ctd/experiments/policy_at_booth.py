@@ -20,13 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from sb3_ctd.envs.pbmaze import PBMazeEnv
-from sb3_ctd.experiments import ctd, plotting
+from sb3_ctd.experiments import ctd, plotting, presets
 from sb3_ctd.experiments.runner import figure_title, run_jobs, write_results
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import ACTION_NAMES, GOAL_NAMES, NOOP, Maze
-from sb3_ctd.registry import load_model
+from sb3_ctd.registry.loader import load_model
 
-DEFAULT_ALGORITHMS = ("ctdl", "iql", "iql_ir", "obl", "obl_ir", "qmix", "maa2c", "si")
+#: The preset (``presets/policy_at_booth.toml``): the ctd experiment's runs, its own roster.
+PRESET = presets.load("policy_at_booth")
 
 
 def shortest_path(next_table: np.ndarray, start: int, targets: set[int]) -> list[int]:
@@ -103,9 +104,10 @@ def plot_policy(series: Mapping[str, np.ndarray], path: Path, title: str | None 
 
 def build_parser(prog: str = "sb3-ctd experiment policy-at-booth") -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
-    ctd.add_ctd_arguments(parser, DEFAULT_ALGORITHMS)
+    ctd.add_ctd_arguments(parser, PRESET)
+    probe = PRESET.options["probe_episodes"]
     parser.add_argument(
-        "--probe-episodes", type=int, default=40, help="probe episodes per model (default 40)"
+        "--probe-episodes", type=int, default=probe, help=f"probe episodes per model (default {probe})"
     )
     return parser
 

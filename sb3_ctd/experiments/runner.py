@@ -26,14 +26,25 @@ import numpy as np
 import torch as th
 
 from sb3_ctd.common.callbacks import format_duration
-from sb3_ctd.training import (
-    SettingsError,
-    TrainResult,
-    TrainSettings,
-    check_buildable,
-    parse_kwargs,
-    train_run,
+from sb3_ctd.experiments.presets import Preset
+from sb3_ctd.registry.algorithms import (
+    ALGORITHMS,
+    AlgorithmSpec,
+    canonical_name,
+    get_algorithm,
+    register_algorithm,
 )
+from sb3_ctd.registry.algorithms import label as label_of
+from sb3_ctd.run_directory import TrainResult
+from sb3_ctd.settings import (
+    FIELD,
+    ExperimentSettings,
+    SettingsError,
+    TrainSettings,
+    add_arguments,
+    parse_kwargs,
+)
+from sb3_ctd.training import check_buildable, train_run
 
 #: Seconds between two status lines of a running experiment.
 STATUS_EVERY = 60.0
@@ -90,15 +101,16 @@ def check_jobs(jobs: Sequence[TrainJob], workers: int | None = None) -> None:
     """A :class:`~sb3_ctd.training.SettingsError` for the first bad job, before any runs: every
     job's settings, and one env and model per distinct (algorithm, env, hyper-parameters)."""
     if not jobs:
-        raise SettingsError("no runs to train: --seeds must be >= 1")
+        raise SettingsError(f"no runs to train: {FIELD} must be >= 1", "seeds")
     if workers is not None and workers < 1:
-        raise SettingsError(f"--workers must be >= 1, got {workers}")
+        raise SettingsError(f"{FIELD} must be >= 1, got {workers}", "workers")
     built: set[Hashable] = set()
     for job in jobs:
         job.check()
         if not 1 <= job.eval_freq <= job.episodes:  # the figures are drawn from the evaluations
             raise SettingsError(
-                f"--eval-freq must be in [1, {job.episodes}] (--episodes), got {job.eval_freq}"
+                f"{FIELD} must be in [1, {job.episodes}] (the run's episodes), got {job.eval_freq}",
+                "eval_freq",
             )
         key = (job.algo, job.env_id, json.dumps(job.env_kwargs, sort_keys=True), json.dumps(job.hyperparams))
         if key not in built:
@@ -106,17 +118,25 @@ def check_jobs(jobs: Sequence[TrainJob], workers: int | None = None) -> None:
             built.add(key)
 
 
-def _run_job(job: TrainJob) -> TrainResult:
+def _run_job(job: TrainJob, entry: tuple[str, AlgorithmSpec]) -> TrainResult:
     th.set_num_threads(1)  # one process per run on a small machine: threads only contend
+    if entry[0] not in ALGORITHMS:  # registered by the caller, not by the package
+        register_algorithm(*entry)
     return train_run(job, echo=False)  # the run's own progress.log has its lines
+
+
+def _entry(job: TrainJob) -> tuple[str, AlgorithmSpec]:
+    """The registry entry of a job's algorithm, for a worker that has not imported its registration."""
+    return canonical_name(job.algo), get_algorithm(job.algo)
 
 
 def run_jobs(
     jobs: Sequence[TrainJob], workers: int | None = None, ray_address: str | None = None
 ) -> list[TrainResult]:
     """Run every job (checked first, :func:`check_jobs`); ``workers`` processes at once (default:
-    one per core), or on Ray. Prints a line as each job finishes and a status line every
-    :data:`STATUS_EVERY` seconds.
+    one per core), or on Ray. Each worker is sent its job's registry entry, so that an algorithm
+    registered by the calling script (not by the package) trains there too. Prints a line as each
+    job finishes and a status line every :data:`STATUS_EVERY` seconds.
 
     :param ray_address: run on a Ray cluster, one CPU per job: ``"auto"`` (the cluster this
         machine belongs to), ``ray://host:10001``, or ``"local"`` (a new one on this machine);
@@ -132,13 +152,13 @@ def run_jobs(
             raise SettingsError("--ray needs Ray: pip install 'sb3-ctd[ray]'") from error
         ray.init(address=None if ray_address == "local" else ray_address, ignore_reinit_error=True)
         remote = ray.remote(num_cpus=1)(_run_job)
-        refs = {remote.remote(job): i for i, job in enumerate(jobs)}
+        refs = {remote.remote(job, _entry(job)): i for i, job in enumerate(jobs)}
         return status.collect(
             refs, lambda pending: ray.wait(list(pending), num_returns=1, timeout=STATUS_EVERY)[0], ray.get
         )
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_run_job, job): i for i, job in enumerate(jobs)}
+        futures = {pool.submit(_run_job, job, _entry(job)): i for i, job in enumerate(jobs)}
         return status.collect(
             futures,
             lambda pending: wait_futures(pending, timeout=STATUS_EVERY, return_when=FIRST_COMPLETED)[0],
@@ -193,57 +213,64 @@ class _Status:
         print(line, file=sys.stdout, flush=True)
 
 
-def add_common_arguments(
-    parser: argparse.ArgumentParser, episodes: int, out: str, hyperparams: dict[str, Any] | None = None
-) -> None:
-    """The options every experiment takes; ``hyperparams`` are the experiment's own defaults for
-    every run (``--hyperparams`` adds to and overrides them)."""
-    parser.add_argument(
-        "--episodes", type=int, default=episodes, help=f"training episodes per run (default {episodes})"
-    )
-    parser.add_argument("--seeds", type=int, default=4, help="seeds per setting (default 4, the paper's)")
-    parser.add_argument("--out", type=Path, default=Path(out), help=f"output directory (default {out})")
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help="a few-minute smoke preset: few episodes, 2 seeds, the default replay ratio",
-    )
-    parser.add_argument(
-        "--workers", type=int, default=None, help="parallel processes (default: one per core)"
-    )
-    parser.add_argument(
-        "--ray",
-        metavar="ADDRESS",
-        default=None,
-        help="run on Ray: 'local' (start it here), 'auto' (this machine's cluster) or ray://HOST:10001",
-    )
-    parser.add_argument("--eval-freq", type=int, default=20, help="evaluate every E episodes (default 20)")
-    parser.add_argument("--eval-episodes", type=int, default=20, help="episodes per evaluation (default 20)")
-    parser.add_argument("--n-envs", type=int, default=8, help="envs per run, stepped in lockstep (default 8)")
-    shown = " ".join(f"{k}={json.dumps(v)}" for k, v in (hyperparams or {}).items()) or "none"
-    parser.add_argument(
-        "--hyperparams",
-        nargs="*",
-        metavar="K=V",
-        help=f"hyper-parameters of every run, e.g. gradient_steps=4 (this experiment's defaults: {shown})",
-    )
-    parser.set_defaults(default_hyperparams=dict(hyperparams or {}))
+def add_common_arguments(parser: argparse.ArgumentParser, preset: Preset) -> None:
+    """The options every experiment takes (:class:`~sb3_ctd.settings.ExperimentSettings`), with the
+    preset's defaults; its hyper-parameters are every run's (``--hyperparams`` adds to and
+    overrides them)."""
+    shown = " ".join(f"{k}={json.dumps(v)}" for k, v in preset.hyperparams.items()) or "none"
+    notes = {"hyperparams": f"; every run's, on top of this experiment's defaults: {shown}"}
+    add_arguments(parser, ExperimentSettings, defaults=preset.defaults, notes=notes)
+    parser.set_defaults(default_hyperparams=dict(preset.hyperparams))
 
 
 def job_hyperparams(args: argparse.Namespace) -> dict[str, Any]:
     """The hyper-parameters of every run: the experiment's defaults, then ``--hyperparams``."""
-    return {**args.default_hyperparams, **parse_kwargs(args.hyperparams, "--hyperparams")}
+    return {**args.default_hyperparams, **parse_kwargs(args.hyperparams, "hyperparams")}
 
 
-def apply_quick(args: argparse.Namespace, episodes: int, seeds: int = 2) -> None:
-    """The ``--quick`` preset: a short budget for smoke runs, at the package's default replay ratio
-    rather than an experiment's own (explicit options still win)."""
+def apply_quick(args: argparse.Namespace, preset: Preset) -> None:
+    """The ``--quick`` preset (the preset's ``[quick]``): a short budget for smoke runs, at the
+    package's default replay ratio rather than an experiment's own (explicit options still win)."""
     if args.quick:
+        if preset.quick is None:
+            raise ValueError(f"the {preset.name} preset has no [quick] budget")
+        quick = preset.quick
         args.default_hyperparams = {}
-        args.episodes = min(args.episodes, episodes)
-        args.seeds = min(args.seeds, seeds)
-        args.eval_freq = max(1, min(args.eval_freq, args.episodes // 5))
-        args.eval_episodes = min(args.eval_episodes, 10)
+        args.episodes = min(args.episodes, quick.episodes)
+        args.seeds = min(args.seeds, quick.seeds)
+        args.eval_freq = max(1, min(args.eval_freq, args.episodes // quick.evaluations))
+        args.eval_episodes = min(args.eval_episodes, quick.eval_episodes)
+
+
+def roster_jobs(
+    args: argparse.Namespace,
+    preset: Preset,
+    names: Sequence[str],
+    env_id: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> list[TrainJob]:
+    """The runs of algorithms ``names`` (registry names) over ``--seeds`` in ``OUT/NAME/seed_S``,
+    labelled as the registry labels them: the preset's full-budget ones for ``--episodes``, the
+    others for ``--baseline-episodes`` (if the experiment has it), on ``env_id`` (default: the
+    preset's)."""
+    baseline_episodes = getattr(args, "baseline_episodes", None)
+    return [
+        TrainJob(
+            label=label_of(name),
+            algo=name,
+            env_id=env_id or preset.env_id,
+            seed=seed,
+            episodes=preset.episodes_of(name, args.episodes, baseline_episodes),
+            out=args.out / name / f"seed_{seed}",
+            env_kwargs=dict(env_kwargs or {}),
+            hyperparams=job_hyperparams(args),
+            n_envs=args.n_envs,
+            eval_freq=args.eval_freq,
+            eval_episodes=args.eval_episodes,
+        )
+        for name in names
+        for seed in range(args.seeds)
+    ]
 
 
 def figure_title(args: argparse.Namespace, title: str) -> str:
