@@ -9,6 +9,8 @@ from __future__ import annotations
 import runpy
 from pathlib import Path
 
+import matplotlib.colors
+import matplotlib.container
 import numpy as np
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -193,5 +195,17 @@ def test_every_algorithm_has_its_own_colour():
     from sb3_ctd.experiments.plotting import COLOURS
 
     labels = [registry.label(name) for name in registry.ALGORITHMS]
-    assert set(labels) <= set(COLOURS)
+    assert set(labels) == set(COLOURS)  # the registry's entries, each in its entry's colour
+    assert all(COLOURS[spec.label] == spec.colour for spec in registry.ALGORITHMS.values())
     assert len({COLOURS[label] for label in labels}) == len(labels)
+    assert booths.REWARD_COLOURS == {"task": "#7f7f7f", "IR": "#2ca02c", "MI": "#d62728"}  # booths.toml
+
+
+def test_the_booth_figures_draw_each_reward_in_its_presets_colour(tmp_path, caught):
+    booths.plot_booth_bars(booth_series(), BOOTHS, tmp_path / "booths.png")
+    (fig,) = caught
+    bars = [c for ax in fig.axes for c in ax.containers if isinstance(c, matplotlib.container.BarContainer)]
+    assert len(bars) == 3 * 3  # three rewards on each of three panels
+    for container in bars:
+        colour = matplotlib.colors.to_hex(container.patches[0].get_facecolor())
+        assert colour == booths.REWARD_COLOURS[container.get_label()]
