@@ -1,0 +1,82 @@
+"""Interventions on the channel: what the receiver hears, replaced, to test whether it listens.
+
+Lowe et al. (2019, "On the pitfalls of measuring emergent communication") ask whether a listener's
+behaviour depends causally on the message. :class:`ChannelIntervention` answers it on any policy
+of the centrally controlled env: each token the receiver hears (the last entry of its observation,
+non-zero only on the step after a delivery) is kept, replaced by a constant, replaced by a uniform
+random token, or negated. Nothing else of the maze changes: the sender's hint, the rewards, the
+delivery noise and ``info`` stay as the env made them; ``info["heard_token"]`` says what the
+receiver was shown.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+#: The spawn key of the noise's generator (any constant other than the env's own, which has none).
+_NOISE_KEY = 0x4E4F
+#: The interventions, by name.
+INTERVENTIONS = ("intact", "constant", "noise", "negated")
+
+
+class ChannelIntervention(gym.Wrapper):
+    """Replace the token the receiver hears on a :class:`~sb3_ctd.envs.pbmaze.PBMazeEnv`.
+
+    :param env: a PBMaze env with ``Dict`` observations (the central env, possibly wrapped).
+    :param mode: ``"intact"`` (unchanged), ``"constant"`` (every heard token is ``token``),
+        ``"noise"`` (every heard token is -1 or +1 with probability 1/2 each, from the wrapper's
+        own generator, seeded by ``reset(seed=...)`` independently of the env's, which draws the
+        goal from the same seed: the env's draws are untouched and the noise is not the goal), or
+        ``"negated"`` (-1 <-> +1).
+    :param token: the constant token, -1 or +1 (``mode="constant"`` only).
+    """
+
+    def __init__(self, env: gym.Env, mode: str = "intact", token: int | None = None):
+        super().__init__(env)
+        if mode not in INTERVENTIONS:
+            raise ValueError(f"mode must be one of {INTERVENTIONS}, got {mode!r}")
+        if (mode == "constant") != (token is not None):
+            raise ValueError("token is the constant of mode='constant' (and only of it)")
+        if token is not None and token not in (-1, 1):
+            raise ValueError(f"token must be -1 or +1, got {token!r}")
+        space = env.observation_space
+        if not isinstance(space, gym.spaces.Dict) or "receiver" not in space.spaces:
+            raise ValueError("ChannelIntervention needs the central PBMaze env (Dict observations)")
+        self.mode, self.token = mode, token
+        self._rng = np.random.default_rng()
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            # a stream of its own: the env's generator, seeded by the same seed, draws the goal
+            self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_NOISE_KEY,)))
+        obs, info = self.env.reset(seed=seed, options=options)
+        return self._intervene(obs, info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        obs, info = self._intervene(obs, info)
+        return obs, reward, terminated, truncated, info
+
+    def _intervene(self, obs: dict[str, np.ndarray], info: dict[str, Any]):
+        heard = int(obs["receiver"][-1])
+        if heard != 0 and self.mode != "intact":
+            heard = intervened_token(heard, self.mode, self.token, self._rng)
+            obs = {**obs, "receiver": obs["receiver"].copy()}
+            obs["receiver"][-1] = heard
+        info["heard_token"] = heard
+        return obs, info
+
+
+def intervened_token(token: int, mode: str, constant: int | None, rng: np.random.Generator) -> int:
+    """What the receiver hears of a delivered ``token`` (-1 or +1) under the intervention ``mode``."""
+    if mode == "intact":
+        return token
+    if mode == "constant":
+        assert constant is not None
+        return constant
+    if mode == "negated":
+        return -token
+    return int(rng.choice((-1, 1)))

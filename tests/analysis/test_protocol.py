@@ -1,0 +1,135 @@
+"""The protocol measures on hand-built SPBMaze policies whose answers are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_ctd.analysis.protocol import (
+    PairedPolicy,
+    causal_influence,
+    cross_play,
+    interventions,
+    play,
+    signalling,
+)
+from sb3_ctd.envs.interventions import ChannelIntervention, intervened_token
+from sb3_ctd.envs.pbmaze import PBMazeEnv
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
+
+SPBMAZE = PBMazeConfig.spbmaze()
+N = 200
+
+
+class Pair:
+    """The sender walks to its booth (3 steps right) and hints; the receiver waits on its booth,
+    and once it hears a token walks the 4 cells to the junction and takes an exit.
+
+    :param code: the sender's hint per goal: ``"truth"`` (HINT-UP for up), ``"lie"`` (the other),
+        ``"up"`` (HINT-UP whatever the goal), ``"swapped"`` (= lie, another seed's convention).
+    :param listen: the receiver takes the exit the token names (else always the up exit).
+    :param receiver_code: ``"truth"``: token -1 means up; ``"swapped"``: token -1 means down.
+    """
+
+    def __init__(self, code: str = "truth", listen: bool = True, receiver_code: str = "truth"):
+        self.code, self.listen, self.receiver_code = code, listen, receiver_code
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        n = len(obs["sender"])
+        zeros = np.zeros(n, dtype=int)
+        t, heard, heard_at = (zeros, zeros, zeros) if state is None else state
+        t, heard = np.where(episode_start, 0, t), np.where(episode_start, 0, heard)
+        token = obs["receiver"][:, -1].astype(int)
+        heard_at = np.where((heard == 0) & (token != 0), t, heard_at)
+        heard = np.where(token != 0, token, heard)
+        goal_up = obs["sender"][:, -2] == 1
+        says_up = {"truth": goal_up, "lie": ~goal_up, "swapped": ~goal_up, "up": np.ones(n, bool)}[self.code]
+        sender = np.where(t < 3, RIGHT, np.where(says_up, HINT_UP, HINT_DOWN))
+        minus_means_up = self.receiver_code == "truth"
+        exit_ = np.where((heard < 0) == minus_means_up, UP, DOWN) if self.listen else np.full(n, UP)
+        walk = np.where(t - heard_at < 4, RIGHT, exit_)
+        receiver = np.where(heard != 0, walk, np.where(t < 2, LEFT, NOOP))
+        return np.stack([sender, receiver], axis=1), (t + 1, heard, heard_at)
+
+
+def test_the_intervention_wrapper_changes_only_heard_tokens():
+    rng = np.random.default_rng(0)
+    assert intervened_token(1, "negated", None, rng) == -1
+    assert intervened_token(-1, "constant", 1, rng) == 1
+    assert intervened_token(1, "intact", None, rng) == 1
+    assert {intervened_token(1, "noise", None, rng) for _ in range(50)} == {-1, 1}
+    env = ChannelIntervention(PBMazeEnv(SPBMAZE), "negated")
+    obs, info = env.reset(seed=0)
+    assert info["heard_token"] == 0 and obs["receiver"][-1] == 0
+    with pytest.raises(ValueError, match="mode"):
+        ChannelIntervention(PBMazeEnv(SPBMAZE), "loud")
+    with pytest.raises(ValueError, match="token"):
+        ChannelIntervention(PBMazeEnv(SPBMAZE), "constant", 0)
+    with pytest.raises(ValueError, match="token"):
+        ChannelIntervention(PBMazeEnv(SPBMAZE), "negated", 1)
+
+
+def test_the_noise_is_independent_of_the_goal_drawn_from_the_same_seed():
+    records = play(Pair(), SPBMAZE, N, mode="noise")
+    first = [(r.goal == "up") == (r.heard[0] == -1) for r in records]
+    assert 0.4 < np.mean(first) < 0.6  # the noise's first draw is not the goal's
+
+
+def test_a_perfect_pair_signals_one_bit_and_listens():
+    signals = signalling(Pair(), SPBMAZE, N)
+    assert signals["mi_bits"] == pytest.approx(1.0, abs=0.01) and signals["consistency"] == 1.0
+    assert signals["token_distribution"]["up"] == {"-1": 1.0, "+1": 0.0}
+    assert signals["convention"] == {"up": -1, "down": 1} and signals["delivery_fraction"] == 1.0
+    returns = interventions(Pair(), SPBMAZE, N)
+    assert returns["intact"] == 1.0 and returns["negated"] == -0.5
+    assert returns["constant"] == pytest.approx(0.25, abs=0.1)
+    assert returns["noise"] == pytest.approx(0.25, abs=0.1)
+    # a constant -1 sends every receiver up: right for the up goals only
+    ups = np.mean([r.goal == "up" for r in play(Pair(), SPBMAZE, N)])
+    assert returns["constant_-1"] == pytest.approx(ups * 1.0 + (1 - ups) * -0.5)
+    influence = causal_influence(Pair(), SPBMAZE, N)
+    assert influence["exit_change"] == 1.0 and influence["kl_bits"] is None  # scripted: no probabilities
+
+
+def test_a_sender_that_always_says_the_same_token_carries_no_information():
+    signals = signalling(Pair(code="up"), SPBMAZE, N)
+    assert signals["mi_bits"] == 0.0 and signals["consistency"] == 1.0
+    returns = interventions(Pair(code="up"), SPBMAZE, N)
+    for value in returns.values():
+        assert value == pytest.approx(0.25, abs=0.1)
+
+
+def test_a_receiver_that_ignores_the_channel_is_not_moved_by_it():
+    returns = interventions(Pair(listen=False), SPBMAZE, N)
+    assert len(set(returns.values())) == 1 and returns["intact"] == pytest.approx(0.25, abs=0.1)
+    assert causal_influence(Pair(listen=False), SPBMAZE, N)["exit_change"] == 0.0
+
+
+def test_cross_play_of_two_conventions():
+    truth, swapped = Pair(), Pair(code="swapped", receiver_code="swapped")
+    result = cross_play([truth, swapped], SPBMAZE, N)
+    assert result["returns"][0][0] == result["returns"][1][1] == 1.0
+    assert result["returns"][0][1] == result["returns"][1][0] == -0.5  # each hears the other's code negated
+    assert result["conventions"] == [{"up": -1, "down": 1}, {"up": 1, "down": -1}]
+    assert result["shared_convention"] == 0.0
+    same = cross_play([truth, Pair()], SPBMAZE, 50)
+    assert same["shared_convention"] == 1.0 and same["returns"][0][1] == 1.0
+
+
+def test_a_model_policy_reports_the_receivers_kl(tmp_path):
+    from importlib.resources import files
+
+    from sb3_ctd.common.policies import MlpLstmPolicy
+
+    policy = MlpLstmPolicy.load(files("sb3_ctd.data").joinpath("ctdul_spbmaze.zip"), device="cpu")
+    influence = causal_influence(policy, SPBMAZE, 20)
+    assert influence["kl_bits"] is not None and influence["kl_bits"] > 0.1
+    assert 0.0 <= influence["action_change"] <= 1.0
+
+
+def test_paired_policy_takes_each_agent_from_its_policy():
+    paired = PairedPolicy(Pair(code="up"), Pair(listen=False))
+    obs = {"sender": np.zeros((1, 10)), "receiver": np.zeros((1, 10))}
+    actions, state = paired.predict(obs, None, np.ones(1, bool))
+    assert actions.tolist() == [[RIGHT, LEFT]] and len(state) == 2
