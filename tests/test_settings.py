@@ -133,6 +133,12 @@ def test_the_experiments_share_the_run_settings_and_take_their_presets_defaults(
     assert (ctu_args.eval_freq, ctu_args.baseline_episodes) == (100, 3_000)  # ctu.toml's
     booth_args = booths.build_parser().parse_args([])
     assert booth_args.episodes == 1_000 and booth_args.default_hyperparams == booths.HYPERPARAMS
+    # and every job takes them
+    options = ["--seeds", "1", "--n-envs", "3", "--eval-freq", "7", "--eval-episodes", "5"]
+    (job,) = ctd.jobs_for(ctd.build_parser().parse_args(options), ["iql"])
+    (booth_job, *_) = booths.jobs_for(booths.parse_args(options))
+    for made in (job, booth_job):
+        assert (made.n_envs, made.eval_freq, made.eval_episodes) == (3, 7, 5)
 
 
 # ---------------------------------------------------------------------------- presets

@@ -44,6 +44,7 @@ from sb3_ctd.experiments.runner import (
     figure_title,
     job_hyperparams,
     run_jobs,
+    shared_settings,
     write_results,
 )
 from sb3_ctd.maze.config import BOOTH_COST_PER, PBMazeConfig
@@ -76,9 +77,7 @@ def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
             out=args.out / f"noise_{noise}" / algo / f"seed_{seed}",
             env_kwargs={"noise": noise, "booth_cost_per": args.booth_cost_per},
             hyperparams=job_hyperparams(args),
-            n_envs=args.n_envs,
-            eval_freq=args.eval_freq,
-            eval_episodes=args.eval_episodes,
+            **shared_settings(args),
         )
         for noise in args.noises
         for reward, algo in REWARDS.items()

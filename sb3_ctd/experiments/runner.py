@@ -43,6 +43,7 @@ from sb3_ctd.settings import (
     TrainSettings,
     add_arguments,
     parse_kwargs,
+    setting_names,
 )
 from sb3_ctd.training import check_buildable, train_run
 
@@ -242,6 +243,15 @@ def apply_quick(args: argparse.Namespace, preset: Preset) -> None:
         args.eval_episodes = min(args.eval_episodes, quick.eval_episodes)
 
 
+def shared_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The run settings every job of an experiment takes from its options as they are: those
+    :class:`~sb3_ctd.settings.ExperimentSettings` shares with a run (``n_envs``, the evaluation
+    cadence, ...), less the budget, the hyper-parameters and the directory (the experiment's, not a
+    run's), which each experiment sets per job."""
+    shared = set(setting_names(ExperimentSettings)) & set(setting_names(TrainSettings))
+    return {name: getattr(args, name) for name in sorted(shared - {"episodes", "hyperparams", "out"})}
+
+
 def roster_jobs(
     args: argparse.Namespace,
     preset: Preset,
@@ -264,9 +274,7 @@ def roster_jobs(
             out=args.out / name / f"seed_{seed}",
             env_kwargs=dict(env_kwargs or {}),
             hyperparams=job_hyperparams(args),
-            n_envs=args.n_envs,
-            eval_freq=args.eval_freq,
-            eval_episodes=args.eval_episodes,
+            **shared_settings(args),
         )
         for name in names
         for seed in range(args.seeds)
