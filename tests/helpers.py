@@ -32,6 +32,8 @@ TO_BOOTHS = [(RIGHT, LEFT), (RIGHT, LEFT), (RIGHT, NOOP)]
 ON_BOOTHS = PBMazeConfig.spbmaze(sender_start=(7, 1), receiver_start=(0, 1))
 #: small networks for the learners' quick runs
 TINY_NETS = {"lstm_hidden_size": 8, "hidden_size": 8}
+#: a short warm-up and small batches for DIAL's and CTDUL's quick runs
+QUICK_DIAL = {"learning_starts": 50, "batch_size": 4, "dial_batch_size": 4}
 
 
 def spbmaze(**overrides: Any) -> gym.Env:
@@ -173,7 +175,7 @@ def assert_episodes_follow_the_maze(buffer, config: PBMazeConfig) -> int:
     for i, length in enumerate(batch.lengths.tolist()):
         state = _state_of(maze, obs["sender"][i, 0], obs["receiver"][i, 0], 0)
         start = maze.reset_state(state.goal)
-        assert tuple(map(int, state)) == tuple(map(int, start)), f"episode {i} does not start at the start"
+        assert [int(v[0]) for v in state] == [int(v[0]) for v in start], f"episode {i} starts elsewhere"
         sender_obs = maze.sender_observation(start.sender, start.goal)[0]
         np.testing.assert_array_equal(obs["sender"][i, 0], sender_obs)
         np.testing.assert_array_equal(obs["receiver"][i, 0], maze.receiver_observation(start.receiver, 0)[0])

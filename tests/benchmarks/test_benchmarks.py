@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-BENCHMARKS = Path(__file__).parent.parent / "benchmarks"
+BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
 
 
 def load(name: str):
@@ -28,8 +28,10 @@ def test_time_to_result_runs_a_seed_with_its_setting(monkeypatch):
     benchmark = load("time_to_result")
     result = benchmark.run_seed(0, budget=80, update_rounds=1, hyperparams={"learning_rate": 1e-4})
     assert result["setting"] == "learning_rate=0.0001"
+    assert (result["seed"], result["budget"]) == (0, 80)
     assert result["updates"] > 0 and result["timesteps"] > 0
     assert result["floor_ms"] > 0 and result["update_ms"] > 0
+    assert 0 < result["train_s"] <= result["wall_s"]  # the evaluations' time is not training
 
 
 def test_update_floor_times_an_update_of_a_trained_model(monkeypatch):
@@ -88,4 +90,5 @@ def test_learner_throughput_measures_a_learner(monkeypatch):
     from sb3_ctd import IQL
 
     result = benchmark.measure("IQL", lambda: IQL("MlpLstmPolicy", benchmark.spbmaze(2), seed=0), 1100, 0.5)
-    assert result.steps_per_s > 0
+    assert result.name == "IQL" and result.steps_per_s > 0
+    assert 1 <= result.mean_episode_length <= 20

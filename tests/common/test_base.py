@@ -1,4 +1,6 @@
-"""The learner core: one joint update of all agents, faithful save/load/resume, clear errors."""
+"""The episode loop every learner shares (``common/base.py``, ``common/rollout.py``): one joint update
+of all agents, the target copies, the rollout's records, chunked learning, threads, seeding and
+clear errors."""
 
 from __future__ import annotations
 
@@ -6,18 +8,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.callbacks import BaseCallback, StopTrainingOnMaxEpisodes
+from helpers import assert_episodes_follow_the_maze, spbmaze, spbmaze_vec
+from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
-import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd import CTDL, IQL, OBL, MIRewardWrapper, evaluate
+from sb3_ctd import IQL, OBL, evaluate
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.maze.core import AGENTS
-from sb3_ctd.registry import make_env
-
-
-def spbmaze() -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0")
 
 
 class CoupledPolicy(MlpLstmPolicy):
@@ -45,6 +42,7 @@ class CoupledIQL(IQL):
         return {**super()._losses(batch, online), "coupled": coupled.pow(2).mean()}
 
 
+# ---------------------------------------------------------------------------- updates
 def test_one_loss_sees_every_agent_and_every_listed_module_is_trained_clipped_and_copied():
     model = CoupledIQL(
         CoupledPolicy, spbmaze(), seed=0, learning_starts=10**6, batch_size=4, target_update_interval=2
@@ -84,80 +82,65 @@ def test_gradient_clipping_covers_every_trained_module():
     assert {id(p) for p in model.policy.q_net.parameters()} <= seen_norms[0]
 
 
+def test_targets_are_copied_every_target_update_interval_gradient_updates():
+    model = IQL(
+        "MlpLstmPolicy", spbmaze(), seed=0, target_update_interval=3, learning_starts=10**6, batch_size=4
+    )
+    model.learn(200)  # fill the replay without training
+    assert model._n_updates == 0 and len(model.replay_buffer) > 0
+
+    def same() -> bool:
+        pairs = zip(model.policy.q_net.parameters(), model.policy.q_net_target.parameters())
+        return all(th.equal(p, t) for p, t in pairs)
+
+    model.train(gradient_steps=2, batch_size=4)
+    assert model._n_updates == 2 and not same()
+    model.train(gradient_steps=1, batch_size=4)
+    assert model._n_updates == 3 and same()
+    model.train(gradient_steps=1, batch_size=4)
+    assert not same()
+
+
+# ---------------------------------------------------------------------------- rollout
 def test_rollout_keeps_the_c_nets_messages():
+    """The messages a step records are the C-Net's for the observations read so far, per env."""
     seen = []
 
     class Spy(IQL):
         def _step_extras(self, context, infos):
-            seen.append(context.messages)
+            seen.append((context.observations, context.messages))
             return super()._step_extras(context, infos)
 
-    model = Spy("MlpLstmPolicy", make_env("SPBMaze-v0", 3, seed=0), seed=0, learning_starts=10**6)
-    model.learn(6)
-    assert set(seen[0]) == set(AGENTS) and seen[0]["sender"].shape == (3,)
-
-
-# ---------------------------------------------------------------------------- resume
-def _first_run(cls, tmp_path, episodes: int, **kwargs):
-    model = cls("MlpLstmPolicy", make_env("SPBMaze-v0", 1, seed=0), seed=3, **kwargs)
-    model.learn(10**6, callback=StopTrainingOnMaxEpisodes(episodes))
-    return model
-
-
-@pytest.mark.parametrize(
-    "cls, kwargs",
-    [(IQL, {"learning_starts": 100, "batch_size": 4}), (CTDL, {"learning_starts": 100, "batch_size": 4})],
-)
-def test_a_saved_and_reloaded_run_continues_exactly_like_one_never_interrupted(cls, kwargs, tmp_path):
-    """Adam's moments, the replay, epsilon, the counters and the learner's generator all survive
-    save/load: the resumed run's weights equal those of a run that just went on (same envs)."""
-    interrupted = _first_run(cls, tmp_path, 30, **kwargs)
-    assert interrupted._n_updates > 0
-    interrupted.save(tmp_path / "model.zip")
-    interrupted.save_replay_buffer(tmp_path / "replay.pkl")
-
-    resumed = cls.load(tmp_path / "model.zip", env=make_env("SPBMaze-v0", 1, seed=1))
-    resumed.load_replay_buffer(tmp_path / "replay.pkl")
-    uninterrupted = interrupted  # the same object goes on, on the same new env stream
-    uninterrupted.set_env(make_env("SPBMaze-v0", 1, seed=1))
-    # cached target outputs are derived data, not saved: recomputed, they differ in the last bits
-    uninterrupted.replay_buffer.clear_cache()
-
-    for model in (resumed, uninterrupted):
-        assert model.exploration_rate == interrupted.exploration_rate
-        model.learn(10**6, callback=StopTrainingOnMaxEpisodes(20), reset_num_timesteps=False)
-    assert resumed._n_updates == uninterrupted._n_updates > 0
-    assert resumed.num_timesteps == uninterrupted.num_timesteps
-    for a, b in zip(resumed.policy.parameters(), uninterrupted.policy.parameters(), strict=True):
-        assert th.equal(a, b)
-    state_a = resumed.policy.optimizer.state_dict()["state"]
-    state_b = uninterrupted.policy.optimizer.state_dict()["state"]
-    for key in state_b:
-        assert th.equal(state_a[key]["exp_avg_sq"], state_b[key]["exp_avg_sq"])
-
-
-def test_the_zip_holds_adams_state(tmp_path):
-    model = _first_run(IQL, tmp_path, 20, learning_starts=50, batch_size=4)
-    model.save(tmp_path / "model.zip")
-    loaded = IQL.load(tmp_path / "model.zip")
-    saved = model.policy.optimizer.state_dict()
-    got = loaded.policy.optimizer.state_dict()
-    assert saved["state"] and got["state"].keys() == saved["state"].keys()
-    for key, value in saved["state"].items():
-        assert th.equal(got["state"][key]["exp_avg"], value["exp_avg"])
-        assert got["state"][key]["step"] == value["step"]
+    model = Spy("MlpLstmPolicy", spbmaze_vec(3, seed=0), seed=0, learning_starts=10**6)
+    with th.no_grad():  # messages that differ from state to state
+        model.policy.q_net["sender"].message.weight.normal_(0.0, 1.0)
+        model.policy.q_net["receiver"].message.weight.normal_(0.0, 1.0)
+    model.learn(6)  # two steps of 3 envs
+    assert len(seen) == 2 and set(seen[0][1]) == set(AGENTS)
+    for agent in AGENTS:
+        # the first two observations of each env, unrolled from a zero state (time-major)
+        sequence = th.as_tensor(np.stack([seen[0][0][agent], seen[1][0][agent]]))
+        with th.no_grad():
+            expected = model.policy.q_net[agent](sequence).message  # (2 steps, 3 envs)
+        for t in range(2):
+            th.testing.assert_close(seen[t][1][agent], expected[t])
+        assert expected[1].abs().min() > 0 and not th.allclose(expected[0], expected[1])
 
 
 def test_learning_in_chunks_with_an_evaluation_on_the_training_env_in_between():
-    env = make_env("SPBMaze-v0", 2, seed=0)
+    """An evaluation resets the training envs: the next chunk starts fresh episodes, so every stored
+    episode is still a true episode of the maze, from its start state."""
+    env = spbmaze_vec(2, seed=0)
     model = IQL("MlpLstmPolicy", env, seed=0, learning_starts=50, batch_size=2)
-    for _ in range(3):
+    for chunk in range(1, 4):
         model.learn(130, reset_num_timesteps=False)
+        assert model.num_timesteps == 130 * chunk
         evaluate(model, env, n_eval_episodes=2)
-    assert model.num_timesteps >= 390 and len(model.replay_buffer) > 0
+        assert len(model.replay_buffer) == model._episode_num
+        assert assert_episodes_follow_the_maze(model.replay_buffer, model.maze_config) == model._episode_num
+    assert model._n_updates > 0
 
 
-# ---------------------------------------------------------------------------- threads
 def test_learn_runs_on_the_configured_torch_threads_and_restores_them():
     seen = []
 
@@ -176,6 +159,16 @@ def test_learn_runs_on_the_configured_torch_threads_and_restores_them():
         assert set(seen) == {2}
     finally:
         th.set_num_threads(before)
+
+
+def test_set_random_seed_reseeds_the_learners_own_generator():
+    model = IQL("MlpLstmPolicy", spbmaze(), seed=0)
+    model.set_random_seed(7)
+    first = model._rng.random(3)
+    model.set_random_seed(7)
+    assert np.array_equal(first, model._rng.random(3))
+    model.set_random_seed(8)
+    assert not np.array_equal(first, model._rng.random(3))
 
 
 # ---------------------------------------------------------------------------- errors
@@ -200,35 +193,22 @@ def test_bad_budgets_are_clear_errors(steps):
         IQL("MlpLstmPolicy", spbmaze()).learn(steps)
 
 
-def test_the_mi_reward_is_not_counted_twice():
-    with pytest.raises(ValueError, match="MIRewardWrapper"):
-        CTDL("MlpLstmPolicy", MIRewardWrapper(spbmaze()))
-    IQL("MlpLstmPolicy", MIRewardWrapper(spbmaze()))  # a plain learner may learn a shaped reward
+class LookAlike(gym.Env):
+    """PBMaze's spaces without a maze behind them."""
+
+    def __init__(self) -> None:
+        self.observation_space = spbmaze().observation_space
+        self.action_space = spbmaze().action_space
 
 
-def test_set_env_and_load_refuse_another_maze(tmp_path):
+def test_an_env_without_a_pbmaze_config_is_refused():
+    with pytest.raises(ValueError, match="needs a PBMaze environment"):
+        IQL("MlpLstmPolicy", LookAlike())
+
+
+def test_set_env_refuses_another_maze():
     model = OBL("MlpLstmPolicy", gym.make("sb3_ctd/MPBMaze-v0", noise=0.5), seed=0)
     with pytest.raises(ValueError, match="maze differs.*noise"):
         model.set_env(gym.make("sb3_ctd/MPBMaze-v0", noise=0.1))
     model.set_env(gym.make("sb3_ctd/MPBMaze-v0", noise=0.5))  # the same maze is fine
-    model.save(tmp_path / "obl.zip")
-    with pytest.raises(ValueError, match="maze differs"):
-        OBL.load(tmp_path / "obl.zip", env=gym.make("sb3_ctd/MPBMaze-v0", noise=0.1))
-    assert np.isclose(OBL.load(tmp_path / "obl.zip").maze_config.booths[2].noise, 0.5)
-
-
-# ---------------------------------------------------------------------------- documentation
-@pytest.mark.parametrize("cls", [IQL, OBL, CTDL, sb3_ctd.IQLMI, sb3_ctd.DIAL, sb3_ctd.CTDUL])
-def test_every_constructor_parameter_is_documented_in_the_class_docstring(cls):
-    import inspect
-
-    names = {
-        name
-        for klass in cls.__mro__
-        if "__init__" in vars(klass) and issubclass(klass, sb3_ctd.common.base.RecurrentMultiAgentAlgorithm)
-        for name, p in inspect.signature(vars(klass)["__init__"]).parameters.items()
-        if p.kind is p.POSITIONAL_OR_KEYWORD and name not in ("self", "_init_setup_model")
-    }
-    missing = sorted(name for name in names if f":param {name}:" not in cls.__doc__)
-    assert not missing, f"{cls.__name__} does not document {missing}"
-    assert ":param kwargs" not in cls.__doc__
+    assert model.maze_config.booths[2].noise == 0.5

@@ -1,27 +1,20 @@
-"""evaluate() on scripted policies whose answers are known, and CTDEvalCallback's logs."""
+"""evaluate() on scripted policies whose answers are known, and on models whose answers are set."""
 
 from __future__ import annotations
 
-import csv
-import math
 from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import KVWriter, Logger
+from helpers import MI_NOISELESS, on_booths, spbmaze
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import sb3_ctd
-from sb3_ctd import IQL, CTDEvalCallback, MIRewardWrapper, PBMazeConfig, PBMazeEnv, evaluate
-from sb3_ctd.maze.core import ACTION_NAMES, DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
-
-# one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
-# make small LSTM updates 20x slower
-th.set_num_threads(1)
+from sb3_ctd import IQL, MIRewardWrapper, PBMazeConfig, PBMazeEnv, evaluate
+from sb3_ctd.maze.core import DOWN, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, UP
 
 KEYS = {
     "mean_return",
@@ -77,13 +70,12 @@ class ScriptedWithPolicy(Scripted):
         return probs, t + 1
 
 
-#: I(A; O) in bits on a noiseless live channel under uniform p(a): the entropy of the token,
-#: H(5/7, 1/7, 1/7) (five actions send nothing, each hint its own token).
-MI_NOISELESS = -5 / 7 * math.log2(5 / 7) - 2 / 7 * math.log2(1 / 7)
-
-
-def spbmaze(**overrides) -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0", **overrides)
+def goals_of(env_id: str, seed: int, n: int) -> list[str]:
+    """The goals of ``n`` consecutive episodes of an env seeded once with ``seed``."""
+    env = gym.make(env_id)
+    goals = [env.reset(seed=seed)[1]["goal"]]
+    goals += [env.reset()[1]["goal"] for _ in range(n - 1)]
+    return goals
 
 
 def test_sender_walking_to_the_booth_in_three_steps():
@@ -112,11 +104,11 @@ def test_an_mi_shaped_env_reports_the_task_return_and_the_shaped_one_apart():
     # after one live state (t = 3) and exits UP at step 8 (+1 or -0.5 by goal)
     exits = Scripted([RIGHT, RIGHT, RIGHT, NOOP], [LEFT, LEFT, NOOP, RIGHT, RIGHT, RIGHT, RIGHT, UP])
     shaped = evaluate(exits, DummyVecEnv([lambda: MIRewardWrapper(spbmaze())] * 2), 8, seed=5)
-    assert (
-        shaped["mean_length"] == 8
-        and shaped["mean_return"] in (1.0, -0.5)
-        or (-0.5 < shaped["mean_return"] < 1.0)
-    )
+    # env i is seeded 5 + i and plays 4 of the 8 episodes; each pays +1 for goal up, -0.5 for down
+    goals = goals_of("sb3_ctd/SPBMaze-v0", 5, 4) + goals_of("sb3_ctd/SPBMaze-v0", 6, 4)
+    returns = [1.0 if goal == "up" else -0.5 for goal in goals]
+    assert 0 < returns.count(1.0) < 8  # both goals occur, so the mean tells them apart
+    assert shaped["mean_length"] == 8 and shaped["mean_return"] == pytest.approx(np.mean(returns))
     assert shaped["mean_shaped_return"] - shaped["mean_return"] == pytest.approx(2.0 * MI_NOISELESS)
 
 
@@ -142,14 +134,6 @@ def test_sender_policy_is_averaged_over_the_live_states_acted_in():
     np.testing.assert_allclose(
         result["sender_policy_at_booth"]["down"], (9 * np.eye(7)[UP] + 8 * np.eye(7)[DOWN]) / 17
     )
-
-
-def goals_of(env_id: str, seed: int, n: int) -> list[str]:
-    """The goals of ``n`` consecutive episodes of an env seeded once with ``seed``."""
-    env = gym.make(env_id)
-    goals = [env.reset(seed=seed)[1]["goal"]]
-    goals += [env.reset()[1]["goal"] for _ in range(n - 1)]
-    return goals
 
 
 def test_receiver_exiting_up_returns_by_goal_and_the_sender_never_reaches_a_booth():
@@ -206,14 +190,20 @@ def test_seeded_evaluations_repeat_and_seeds_differ():
 
 
 def test_a_model_is_evaluated_through_its_policy_distribution():
-    config = PBMazeConfig.spbmaze(sender_start=(7, 1), receiver_start=(0, 1))  # live from the start
-    model = IQL("MlpLstmPolicy", PBMazeEnv(config), seed=0)
-    result = evaluate(model, PBMazeEnv(config), n_eval_episodes=4)
+    model = IQL("MlpLstmPolicy", on_booths(), seed=0)  # live from the start
+    advantages = th.tensor([0.0, 0.5, 1.0, 0.0, -0.5, 0.25, 0.75])
+    with th.no_grad():  # a sender whose Q-values are the same in every state: A - mean(A)
+        head = model.policy.q_net["sender"]
+        for layer in (head.value, head.advantage):
+            layer.weight.zero_()
+        head.value.bias.zero_()
+        head.advantage.bias.copy_(advantages)
+    result = evaluate(model, on_booths(), n_eval_episodes=4)
+    # the Boltzmann distribution at the policy's temperature, not the greedy action's frequencies
+    expected = th.softmax(advantages / model.policy.temperature, -1).numpy()
+    assert expected.max() < 0.9
     for goal in ("up", "down"):
-        probs = result["sender_policy_at_booth"][goal]
-        assert probs is not None and len(probs) == 7
-        assert sum(probs) == pytest.approx(1.0)
-        assert min(probs) > 0  # a softmax, not the frequencies of greedy actions
+        np.testing.assert_allclose(result["sender_policy_at_booth"][goal], expected, rtol=1e-5)
     with pytest.raises(ValueError, match="Observation spaces do not match"):
         evaluate(model, gym.make("sb3_ctd/MPBMaze-v0"), n_eval_episodes=1)
 
@@ -223,43 +213,6 @@ def test_non_pbmaze_envs_and_bad_counts_are_refused():
         evaluate(Scripted([0], [0]), gym.make("CartPole-v1"), n_eval_episodes=1)
     with pytest.raises(ValueError, match="n_eval_episodes"):
         evaluate(Scripted([0], [0]), spbmaze(), n_eval_episodes=0)
-
-
-class Capture(KVWriter):
-    def __init__(self) -> None:
-        self.rows: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0) -> None:
-        self.rows.append(dict(key_values))
-
-
-def test_eval_callback_logs_every_eval_freq_episodes(tmp_path):
-    model = IQL(
-        "MlpLstmPolicy", make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=2, seed=0), seed=0, learning_starts=60
-    )
-    capture = Capture()
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
-    path = tmp_path / "eval.csv"
-    callback = CTDEvalCallback(spbmaze(), eval_freq=4, n_eval_episodes=3, log_path=path)
-    model.learn(400, callback=callback, log_interval=0)
-    with path.open() as file:
-        rows = list(csv.DictReader(file))
-    episodes = [int(r["episodes"]) for r in rows]
-    # one row each time the count crosses a multiple of 4 (a step of 2 envs crosses at most one)
-    assert episodes and all(b // 4 > a // 4 for a, b in zip([0, *episodes], episodes))
-    assert len(rows) == callback.n_episodes // 4
-    assert callback.n_episodes == model._episode_num
-    columns = set(rows[0])
-    policy_columns = {f"sender_policy_at_booth/{g}/{a}" for g in ("up", "down") for a in ACTION_NAMES}
-    assert {"episodes", "timesteps", "wall_time_s", "train_return_mean", "booth_visits/booth"} <= columns
-    assert policy_columns <= columns
-    assert all(int(r["n_episodes"]) == 3 for r in rows)
-    assert [float(r["wall_time_s"]) for r in rows] == sorted(float(r["wall_time_s"]) for r in rows)
-    logged = [row for row in capture.rows if "eval/mean_return" in row]
-    assert len(logged) == len(rows)
-    assert {"eval/visits/booth", "eval/steps_to_booth", "eval/channel_live_fraction"} <= set(logged[0])
-    assert logged[0]["time/total_timesteps"] == int(rows[0]["timesteps"])
-    assert callback.last_metrics is not None and callback.last_metrics["n_episodes"] == 3
 
 
 def test_package_exports():
@@ -314,6 +267,5 @@ def test_a_models_sender_message_is_averaged_per_goal_on_the_live_channel():
     with th.no_grad():
         model.policy.q_net["sender"].message.weight.zero_()
         model.policy.q_net["sender"].message.bias.fill_(0.7)
-    config = PBMazeConfig.spbmaze().replace(sender_start=(7, 1), receiver_start=(0, 1))
-    metrics = evaluate(model, PBMazeEnv(config), n_eval_episodes=6)
+    metrics = evaluate(model, on_booths(), n_eval_episodes=6)
     assert metrics["sender_message"]["up"] == pytest.approx(0.7) == metrics["sender_message"]["down"]

@@ -6,19 +6,15 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import random_rollout, spbmaze, stack
 
-import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.maze.core import AGENTS
-
-# one thread: the suite runs beside other jobs on 2 cores, where torch's spinning threads
-# make small LSTM updates 20x slower
-th.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
 def env() -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0")
+    return spbmaze()
 
 
 @pytest.fixture
@@ -29,19 +25,7 @@ def policy(env) -> MlpLstmPolicy:
 
 def rollout_observations(env: gym.Env, n_steps: int, seed: int = 0) -> list[dict[str, np.ndarray]]:
     """Observations of a random-action rollout (resets included), for feeding the policy."""
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    out = []
-    for _ in range(n_steps):
-        out.append(obs)
-        obs, _, terminated, truncated, _ = env.step(rng.integers(0, 7, size=2))
-        if terminated or truncated:
-            obs, _ = env.reset()
-    return out
-
-
-def stack(observations: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    return {a: np.stack([o[a] for o in observations]) for a in AGENTS}
+    return random_rollout(env, n_steps, seed)[0]
 
 
 def test_network_shapes_q_message_and_features(policy, env):
@@ -76,13 +60,19 @@ def test_no_parameters_shared_between_roles_and_targets_start_equal(policy):
 
 
 def test_xavier_weights_and_zero_biases(policy):
+    """Xavier-uniform weights: U(-b, b) with b = sqrt(6 / (fan_in + fan_out)), so a mean square of
+    b^2 / 3 (torch's default init, U(+-1/sqrt(fan_in)), has a third of it or less)."""
     for name, param in policy.q_net.named_parameters():
         if "bias" in name:
             assert not param.any(), name
         else:
             fan_out, fan_in = param.shape
             bound = np.sqrt(6.0 / (fan_in + fan_out))
-            assert param.abs().max() <= bound + 1e-6, name
+            values = param.detach().numpy().ravel()
+            assert np.abs(values).max() <= bound + 1e-6, name
+            # the mean of x^2 over n draws: b^2 / 3, with a relative sd of sqrt(0.8 / n)
+            tolerance = 5 * np.sqrt(0.8 / values.size)
+            assert np.mean(values**2) == pytest.approx(bound**2 / 3, rel=tolerance), name
 
 
 def test_states_along_matches_the_lstm_unroll(policy, env):

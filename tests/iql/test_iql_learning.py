@@ -1,10 +1,7 @@
-"""Learning checks that take minutes: ``pytest -m slow -s`` (``-s`` prints the curves).
+"""IQL's learning check (minutes): ``pytest -m slow -s tests/iql`` (``-s`` prints the curves).
 
 IQL on SPBMaze, 3 seeds x 5 000 episodes (n_envs 8): the greedy receiver learns to leave by an
 exit, and the return settles at random guessing, 0.25, as the paper's baselines do.
-
-CTDL with its defaults on MPBMaze at noise 0.5, 2 seeds x 3 000 episodes: the greedy sender ends
-on the perfect booth, not on the nearer costly one it camps on first.
 """
 
 from __future__ import annotations
@@ -13,13 +10,10 @@ import csv
 
 import numpy as np
 import pytest
-import torch as th
 from stable_baselines3.common.callbacks import CallbackList, StopTrainingOnMaxEpisodes
 
-from sb3_ctd import CTDL, IQL, CTDEvalCallback, evaluate
+from sb3_ctd import IQL, CTDEvalCallback, evaluate
 from sb3_ctd.registry import make_env
-
-th.set_num_threads(1)
 
 SEEDS = (0, 1, 2)
 EPISODES = 5_000
@@ -59,15 +53,3 @@ def test_iql_receiver_learns_to_exit_and_returns_settle_at_random_guessing(tmp_p
         assert final["mean_length"] < EPISODE_LIMIT, f"seed {seed}: the greedy receiver never leaves"
     mean_return = np.mean([final["mean_return"] for final in finals])
     assert abs(mean_return - RANDOM_GUESS) <= TOLERANCE, mean_return
-
-
-@pytest.mark.slow
-def test_ctdl_defaults_pick_the_perfect_booth_on_mpbmaze():
-    for seed in (0, 1):
-        env = make_env("MPBMaze-v0", N_ENVS, seed, env_kwargs={"noise": 0.5})
-        model = CTDL("MlpLstmPolicy", env, seed=seed)
-        model.learn(10**8, callback=StopTrainingOnMaxEpisodes(3_000 // N_ENVS))
-        final = evaluate(model, make_env("MPBMaze-v0", 4, seed + 100, env_kwargs={"noise": 0.5}), 40)
-        visits = final["booth_visits"]
-        print(f"\nCTDL seed {seed}: greedy steps per episode on each booth {visits}")
-        assert visits["perfect"] >= 15 and visits["costly"] == 0, (seed, visits)

@@ -1,28 +1,18 @@
 """MAA2C: n-step returns and advantages against a hand computation, the policy gradient's sign,
-the on-policy batches, save/load in a fresh process, recurrent predict and clear errors."""
+the on-policy batches and their behaviour probabilities, the critic saved, and clear errors."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import textwrap
-
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import spbmaze, spbmaze_vec
 from torch import nn
 
-import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import MAA2C
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.maze.core import AGENTS
 from sb3_ctd.registry import make_env, make_model
-
-
-def spbmaze() -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0")
 
 
 class FirstCoordinate(nn.Module):
@@ -136,19 +126,14 @@ def test_the_policy_gradient_raises_the_probability_of_the_rewarded_action():
     assert abs(after["receiver"][3] - before["receiver"][3]) < 0.05  # the receiver's action pays nothing
 
 
-def test_updates_follow_on_policy_batches_with_the_behaviour_probabilities_stored():
+def test_updates_follow_on_policy_batches():
     env = make_env("SPBMaze-v0", 4, seed=0, algo="maa2c")
     model = make_model("maa2c", env, seed=0, batch_size=8, learning_starts=100)
     seen = []
     train = model.train
 
     def spy(gradient_steps, batch_size):
-        buffer = model.rollout_buffer
-        seen.append(len(buffer))
-        logp = buffer.storage["behaviour_log_prob"][: len(buffer)]
-        mask = np.arange(buffer.max_length + 1)[None] < buffer.lengths[: len(buffer), None]
-        # log mu: 1/7 in the warm-up, then (1 - eps) pi(a) + eps / 7 with eps >= 0.1
-        assert (logp[mask] <= 1e-6).all() and (logp[mask] >= np.log(0.1 / 7) - 1e-6).all()
+        seen.append(len(model.rollout_buffer))
         return train(gradient_steps, batch_size)
 
     model.train = spy
@@ -162,69 +147,45 @@ def test_updates_follow_on_policy_batches_with_the_behaviour_probabilities_store
         assert th.equal(p, q)
 
 
-PREDICT = textwrap.dedent(
-    """
-    import sys
-    import numpy as np
-    from sb3_ctd import MAA2C
+@pytest.mark.parametrize("warm_up", [True, False])
+def test_the_behaviour_probabilities_are_the_policys_mixed_with_epsilon(warm_up):
+    """log mu(a_t) stored with each step: uniform in the warm-up, else (1 - eps) pi(a_t) + eps / 7,
+    with pi the softmax of the actor's output, here recomputed by unrolling the stored episodes."""
+    kwargs = {"exploration_initial_eps": 0.5, "exploration_final_eps": 0.5, "batch_size": 6}
+    kwargs["learning_starts"] = 10**6 if warm_up else 0
+    model = MAA2C("MlpLstmPolicy", spbmaze_vec(2, seed=0), seed=0, **kwargs)
+    batches = []
+    model.train = lambda gradient_steps, batch_size: batches.append(model.rollout_buffer.sample(6, None))
+    model.learn(200)  # no update runs: the policy that played is the initial one
+    batch = batches[0]
+    stored = batch.extras["behaviour_log_prob"].numpy()
+    mask = batch.mask.numpy()
+    for k, agent in enumerate(AGENTS):
+        with th.no_grad():
+            probs = model.policy.probabilities(model._unroll(batch, agent).q_values[:, :-1]).numpy()
+        taken = np.take_along_axis(probs, batch.actions[..., k : k + 1].numpy(), -1)[..., 0]
+        expected = np.log(np.full_like(taken, 1 / 7) if warm_up else 0.5 * taken + 0.5 / 7)
+        np.testing.assert_allclose(stored[..., k][mask], expected[mask], rtol=1e-5)
+        assert warm_up or np.ptp(expected[mask]) > 1e-3  # pi is not uniform: the check tells them apart
 
-    model = MAA2C.load(sys.argv[1])
-    data = np.load(sys.argv[2])
-    obs = {"sender": data["sender"], "receiver": data["receiver"]}
-    actions, probs, state = [], [], None
-    for t in range(len(data["starts"])):
-        o = {k: v[t : t + 1] for k, v in obs.items()}
-        start = data["starts"][t : t + 1]
-        probs.append(model.policy.action_probabilities(o, state, start)[0])
-        action, state = model.predict(o, state=state, episode_start=start, deterministic=True)
-        actions.append(action)
-    np.savez(sys.argv[3], actions=np.array(actions), probs=np.array(probs), h=state[0])
-    """
-)
 
-
-def test_save_load_in_a_fresh_process_predicts_the_same(tmp_path):
-    env = make_env("SPBMaze-v0", 2, seed=0)
-    model = MAA2C("MlpLstmPolicy", env, seed=0, batch_size=4, learning_starts=0, learning_rate=1e-2)
-    initial = [p.clone() for p in model.policy.parameters()]
+def test_a_saved_model_keeps_its_critic_both_learning_rates_and_adams_state(tmp_path):
+    model = MAA2C("MlpLstmPolicy", spbmaze_vec(2, seed=0), seed=0, batch_size=4, learning_starts=0)
     model.learn(400)
-    assert any(not th.equal(a, b) for a, b in zip(initial, model.policy.parameters()))
+    assert model._n_updates > 0
     model.save(tmp_path / "maa2c.zip")
-
-    rng = np.random.default_rng(0)
-    one = spbmaze()
-    observations, starts = {a: [] for a in AGENTS}, []
-    obs, _ = one.reset(seed=0)
-    for t in range(12):
-        for a in AGENTS:
-            observations[a].append(obs[a])
-        starts.append(t == 0)
-        obs, *_ = one.step(rng.integers(0, 7, size=2))
-    data = {a: np.array(v) for a, v in observations.items()}
-    np.savez(tmp_path / "data.npz", starts=np.array(starts), **data)
-    actions, probs, state = [], [], None
-    for t in range(12):
-        o = {k: v[t : t + 1] for k, v in data.items()}
-        start = np.array(starts[t : t + 1])
-        probs.append(model.policy.action_probabilities(o, state, start)[0])
-        action, state = model.predict(o, state=state, episode_start=start, deterministic=True)
-        actions.append(action)
-    assert np.array(actions).shape == (12, 1, 2) and state[0].shape == (2, 1, 128)
-
-    (tmp_path / "predict.py").write_text(PREDICT)
-    args = [sys.executable, str(tmp_path / "predict.py"), str(tmp_path / "maa2c.zip")]
-    args += [str(tmp_path / "data.npz"), str(tmp_path / "out.npz")]
-    subprocess.run(args, check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
-    loaded = np.load(tmp_path / "out.npz")
-    np.testing.assert_array_equal(loaded["actions"], np.array(actions))
-    np.testing.assert_allclose(loaded["probs"], np.array(probs), rtol=1e-5, atol=1e-7)
-    np.testing.assert_allclose(loaded["h"], state[0], rtol=1e-5, atol=1e-6)
-    # and in this process: the critic, both learning rates and Adam's state come back
     again = MAA2C.load(tmp_path / "maa2c.zip")
     for a, b in zip(model.policy.state_dict().values(), again.policy.state_dict().values(), strict=True):
         assert th.equal(a, b)
     assert again.critic_learning_rate == 1e-4 and again.policy.critic_hidden_size == 32
-    assert len(again.policy.optimizer.param_groups) == 2 and again.policy.optimizer.state_dict()["state"]
+    groups = again.policy.optimizer.param_groups
+    assert len(groups) == 2 and {id(p) for p in groups[1]["params"]} == {
+        id(p) for p in again.policy.critic.parameters()
+    }
+    saved, loaded = model.policy.optimizer.state_dict()["state"], again.policy.optimizer.state_dict()["state"]
+    assert saved and saved.keys() == loaded.keys()
+    for key in saved:
+        assert th.equal(saved[key]["exp_avg_sq"], loaded[key]["exp_avg_sq"])
 
 
 @pytest.mark.parametrize(

@@ -1,15 +1,14 @@
-"""OBL's fictitious transitions (rollout time) and targets (training time), on cases with known answers."""
+"""OBL's fictitious transitions (rollout time) and targets (training time), on cases with known
+answers, and its Boltzmann behaviour policy."""
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
+from helpers import spbmaze, spbmaze_vec
 
-import sb3_ctd  # noqa: F401  (registers the envs)
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.ctdl import CTDL
-from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.core import AGENTS, Maze
 from sb3_ctd.obl import OBL
 
 N_SENDER_CELLS = 24  # SPBMaze: 3 x 8
@@ -20,7 +19,7 @@ N_RECEIVER_CELLS = 15  # 3 x (4 + 1)
 def rollout_model():
     """An OBL model after 8 000 steps of rollouts (untrained: learning starts later)."""
     th.manual_seed(0)
-    env = make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=4, seed=0)
+    env = spbmaze_vec(4, seed=0)
     model = OBL("MlpLstmPolicy", env, seed=0, learning_starts=10**6, buffer_size=100_000)
     model.learn(8000)
     return model
@@ -47,8 +46,15 @@ def test_receiver_fictitious_cell_is_real_and_token_comes_from_the_belief(rollou
     mask = batch.mask
     grids = slice(0, 3 * N_RECEIVER_CELLS)  # wall, booth, agent grids: the receiver's own cell
     assert th.equal(fict[..., grids][mask], real_next[..., grids][mask])
-    tokens = fict[..., -1][mask]
-    assert set(tokens.unique().tolist()) <= {-1.0, 0.0, 1.0}
+    # a fictitious token needs the real receiver on its booth when it acted (the sender is drawn
+    # from the belief, the receiver is real) ...
+    maze = rollout_model.maze
+    cells = batch.observations["receiver"][:, :-1, 2 * N_RECEIVER_CELLS : 3 * N_RECEIVER_CELLS].argmax(-1)
+    heard = (fict[..., -1] != 0) & mask
+    assert heard.sum() >= 10 and (cells[heard] == maze.receiver_booth).all()
+    # ... and it is not the real one: the real deliveries and the fictitious ones mostly differ
+    real = (real_next[..., -1] != 0) & mask
+    assert real.sum() >= 10 and (real & heard).sum() < 0.5 * min(real.sum(), heard.sum())
 
 
 def test_receiver_fictitious_exit_reward_ignores_the_real_goal(rollout_model):
@@ -119,7 +125,7 @@ def _hand_batch(model, rewards, dones, mi):
 
 @pytest.mark.parametrize("beta", [0.0, 2.0])
 def test_fictitious_target_by_hand(beta):
-    env = gym.make("sb3_ctd/SPBMaze-v0")
+    env = spbmaze()
     model = CTDL("MlpLstmPolicy", env, seed=0, beta=beta)
     rewards = np.array([[0.5, -0.25], [0.125, 1.0]])
     mi = np.array([[0.0, 1.1], [0.3, 0.0]])
@@ -142,7 +148,7 @@ def test_fictitious_target_by_hand(beta):
 
 
 def test_second_fictitious_terminal_stops_after_two_rewards():
-    env = gym.make("sb3_ctd/SPBMaze-v0")
+    env = spbmaze()
     model = OBL("MlpLstmPolicy", env, seed=0)
     rewards = np.array([[0.5, -0.25], [0.0, 0.0]])
     dones = np.array([[False, True], [False, True]])
@@ -166,7 +172,7 @@ class _ScriptedOBL(OBL):
 def test_receiver_belief_tracks_a_delivered_token():
     """Both agents reach their booths, the sender hints: the token at t=4 puts the receiver's belief
     on the booth cell, and its fictitious states at t=4 have the sender there."""
-    env = make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=1, seed=0)
+    env = spbmaze_vec(1, seed=0)
     model = _ScriptedOBL("MlpLstmPolicy", env, seed=0, learning_starts=0, gradient_steps=0)
     model.learn(5)
     booth = Maze.from_config(model.maze_config).sender_cell(7, 1)
@@ -175,3 +181,38 @@ def test_receiver_belief_tracks_a_delivered_token():
     assert model._last_obs["receiver"][0, -1] == 0  # the token was transient
     before = model._collector.data["obs/receiver"][0, 4, -1]
     assert before == -1.0  # HINT-UP at t=3 was delivered
+
+
+# ---------------------------------------------------------------------------- behaviour
+def test_obl_behaviour_is_pure_boltzmann_by_default_with_no_exploration_draws():
+    """Without epsilon the behaviour draws exactly what pi_1 draws (the CTD results stay reproducible)."""
+    model = OBL("MlpLstmPolicy", spbmaze(), seed=0)
+    assert model.exploration_rate == 0.0
+    q = {a: th.randn(50, 7) for a in AGENTS}
+    state = model._rng.bit_generator.state
+    pure = model._exploit_actions(q)
+    model._rng.bit_generator.state = state
+    np.testing.assert_array_equal(model._select_actions(q), pure)
+
+
+def test_obl_epsilon_mixes_uniform_play_into_its_boltzmann_behaviour():
+    eps = {"exploration_initial_eps": 0.5, "exploration_final_eps": 0.2, "exploration_decay": 1e-4}
+    model = OBL("MlpLstmPolicy", spbmaze(), seed=0, temperature=1e-3, **eps)  # pi_1 ~ greedy
+    q = {a: th.randn(5000, 7) for a in AGENTS}
+    greedy = np.stack([q[a].argmax(-1).numpy() for a in AGENTS], axis=1)
+    for steps, rate in [(1000, 0.5), (2000, 0.4), (10**6, 0.2)]:
+        model.num_timesteps = steps
+        assert model.exploration_rate == pytest.approx(rate)
+        assert np.mean(model._select_actions(q) != greedy) == pytest.approx(rate * 6 / 7, abs=0.02)
+
+
+def test_obl_fictitious_partner_stays_pure_pi_1_under_epsilon():
+    """Epsilon changes the real behaviour only: the pi_1 draws of fictitious steps ignore it."""
+    eps = {"exploration_initial_eps": 1.0, "exploration_final_eps": 1.0}
+    model = OBL("MlpLstmPolicy", spbmaze(), seed=0, temperature=1e-3, **eps)
+    model.num_timesteps = 10**6
+    q = th.rand(5000, 7) + 2 * th.nn.functional.one_hot(th.randint(0, 7, (5000,)), 7)  # a clear best
+    np.testing.assert_array_equal(model._sample(q), q.argmax(-1).numpy())
+    # epsilon 1: a uniform action, the greedy one 1 time in 7
+    uniform = model._select_actions({a: q for a in AGENTS}) != q.argmax(-1).numpy()[:, None]
+    assert np.mean(uniform) == pytest.approx(6 / 7, abs=0.02)

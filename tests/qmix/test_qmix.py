@@ -1,23 +1,17 @@
 """QMIX: the mixer's monotonicity, the double-Q mixed targets, a coordination game IQL misses,
-the stored global states, save/load, recurrent predict and clear errors."""
+the stored global states and clear errors."""
 
 from __future__ import annotations
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import spbmaze, spbmaze_vec
 
-import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import IQL, QMIX
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.maze.core import AGENTS, MazeState
 from sb3_ctd.qmix import QMixer
-from sb3_ctd.registry import make_env, make_model
-
-
-def spbmaze() -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0")
 
 
 def test_mixer_weights_are_non_negative_and_q_tot_is_monotonic_in_every_agents_q():
@@ -35,7 +29,7 @@ def test_mixer_weights_are_non_negative_and_q_tot_is_monotonic_in_every_agents_q
     assert not th.isclose(*mixer(q, th.randn(2, 8)).unbind())
 
 
-def test_the_mixer_and_its_target_are_trained_copied_and_saved_with_the_policy(tmp_path):
+def test_the_mixer_and_its_target_are_trained_and_copied_with_the_policy():
     model = QMIX(
         "MlpLstmPolicy", spbmaze(), seed=0, learning_starts=10**6, batch_size=4, target_update_interval=2
     )
@@ -50,12 +44,8 @@ def test_the_mixer_and_its_target_are_trained_copied_and_saved_with_the_policy(t
     model.train(1, 4)
     for p, q in zip(model.policy.mixer.parameters(), model.policy.mixer_target.parameters(), strict=True):
         assert th.equal(p, q)
-    model.save(tmp_path / "qmix.zip")
-    loaded = QMIX.load(tmp_path / "qmix.zip")
-    for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values(), strict=True):
-        assert th.equal(a, b)
-    assert loaded.learning_rate == 5e-4 and loaded.n_steps == 20
-    assert loaded.policy.mixing_embed_dim == 32 and loaded.policy.hypernet_hidden_size == 64
+    assert model.learning_rate == 5e-4 and model.n_steps == 20  # QMIX's own defaults
+    assert model.policy.mixing_embed_dim == 32 and model.policy.hypernet_hidden_size == 64
 
 
 # ---------------------------------------------------------------------------- hand-made batches
@@ -180,7 +170,7 @@ def test_qmix_solves_the_two_step_coordination_game_that_iql_misses():
 
 # ---------------------------------------------------------------------------- rollout, API
 def test_the_global_state_of_every_step_and_of_the_final_state_is_stored():
-    model = QMIX("MlpLstmPolicy", make_env("SPBMaze-v0", 3, seed=0), seed=0, learning_starts=10**6)
+    model = QMIX("MlpLstmPolicy", spbmaze_vec(3, seed=0), seed=0, learning_starts=10**6)
     model.learn(120)
     buffer = model.replay_buffer
     assert len(buffer) >= 3
@@ -198,18 +188,6 @@ def test_the_global_state_of_every_step_and_of_the_final_state_is_stored():
     np.testing.assert_array_equal(
         buffer.storage["state"][0][0][[0, 1, 2, 3, 6, 7]], start[[0, 1, 2, 3, 6, 7]]
     )
-
-
-def test_recurrent_predict_and_the_registry_entry():
-    env = make_env("SPBMaze-v0", 2, seed=0, algo="qmix")
-    model = make_model("qmix", env, seed=0, learning_starts=40, batch_size=2)
-    model.learn(200)
-    assert model._n_updates > 0
-    obs = env.reset()
-    actions, state = model.predict(obs, state=None, episode_start=np.ones(2, bool), deterministic=True)
-    assert actions.shape == (2, 2) and state[0].shape == (2, 2, 128)
-    again, state2 = model.predict(obs, state=state, episode_start=np.zeros(2, bool), deterministic=True)
-    assert not np.allclose(state[0], state2[0])  # the state carries on
 
 
 @pytest.mark.parametrize(

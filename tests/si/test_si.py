@@ -1,16 +1,15 @@
 """SI: the social-influence reward against hand computations, 0 on a dead channel, wired into the
-sender's targets only; save/load, recurrent predict and clear errors."""
+sender's targets only, stored by the rollout; clear errors."""
 
 from __future__ import annotations
 
 import math
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from helpers import ON_BOOTHS, spbmaze
 
-import sb3_ctd  # noqa: F401  (registers the environments)
 from sb3_ctd import SI
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.rollout import StepContext
@@ -18,10 +17,6 @@ from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.core import AGENTS, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT
 from sb3_ctd.registry import make_env
 from sb3_ctd.si import influence_reward
-
-
-def spbmaze() -> gym.Env:
-    return gym.make("sb3_ctd/SPBMaze-v0")
 
 
 def live_table(noise: float = 0.0) -> np.ndarray:
@@ -133,26 +128,26 @@ def test_only_the_senders_targets_carry_the_influence_reward():
     th.testing.assert_close(receiver, batch.rewards + 0.5 * best * (~dones))
 
 
-def test_rollout_stores_non_negative_influence_rewards_zero_on_final_steps(tmp_path):
-    env = make_env("SPBMaze-v0", 2, seed=0, algo="si")
-    model = SI("MlpLstmPolicy", env, seed=0, learning_starts=50, batch_size=2)
+def test_rollout_stores_the_influence_on_live_steps_and_exactly_zero_elsewhere():
+    env = make_env("PBMaze-v0", 2, seed=0, env_kwargs={"config": ON_BOOTHS}, algo="si")
+    model = SI("MlpLstmPolicy", env, seed=0, learning_starts=10**6)
+    with th.no_grad():  # a receiver whose policy depends on its token
+        model.policy.q_net["receiver"].lstm.weight_ih_l0[:, -1].mul_(60.0)
     model.learn(300)
     buffer = model.replay_buffer
-    rewards = buffer.storage["si_reward"][: len(buffer)]
-    assert (rewards >= 0).all()
-    assert all(rewards[i, buffer.lengths[i] - 1] == 0 for i in range(len(buffer)))
-    assert model._n_updates > 0
-
-    model.save(tmp_path / "si.zip")
-    loaded = SI.load(tmp_path / "si.zip")
-    assert loaded.si_coef == 5.0 and loaded.exploration_initial_eps == 1.0 and loaded.n_steps == 20
-    obs = env.reset()
-    start = np.ones(2, dtype=bool)
-    a, state_a = model.predict(obs, episode_start=start, deterministic=True)
-    b, state_b = loaded.predict(obs, episode_start=start, deterministic=True)
-    np.testing.assert_array_equal(a, b)
-    np.testing.assert_allclose(state_a[0], state_b[0])
-    assert a.shape == (2, 2) and state_a[0].shape == (2, 2, 128)
+    batch = buffer.get(np.arange(len(buffer)))
+    rewards = batch.extras["si_reward"].numpy()
+    maze = model.maze
+    n_s, n_r = maze.n_sender_cells, maze.n_receiver_cells
+    sender = batch.observations["sender"][:, :-1, 2 * n_s : 3 * n_s].argmax(-1).numpy()
+    receiver = batch.observations["receiver"][:, :-1, 2 * n_r : 3 * n_r].argmax(-1).numpy()
+    live = maze.live[sender, receiver]  # the state acted in
+    mask = batch.mask.numpy()
+    final = np.arange(mask.shape[1])[None] == batch.lengths.numpy()[:, None] - 1
+    # off the channel, and on an episode's last step (no next policy to influence): exactly 0
+    assert (rewards[~live | final | ~mask] == 0).all()
+    influenced = live & mask & ~final
+    assert influenced.sum() > 50 and (rewards[influenced] > 0).mean() > 0.9
 
 
 @pytest.mark.parametrize(

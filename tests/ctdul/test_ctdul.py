@@ -1,0 +1,193 @@
+"""CTDUL: the two stages (the switch, its targets, rewards, exploration and replay ratio), the
+delivery bonus and the MI value heads dropped at the switch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from helpers import QUICK_DIAL, on_booths, spbmaze
+
+from sb3_ctd import CTDUL
+from sb3_ctd.ctdul.ctdul import delivery_bonuses, first_deliveries
+
+
+def test_delivery_bonuses_on_the_delivery_or_on_the_exit_after_it():
+    delivered = th.tensor([[0, 1, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0]]).bool()
+    # episode 0 exits after its delivery, 1 unheard, 2 is truncated, 3 on the delivery's own step
+    terminated = th.tensor([[0, 0, 0, 1, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 1, 0]]).bool()
+    on_delivery = delivery_bonuses(delivered, terminated, 0.5)
+    assert on_delivery.tolist() == [[0, 0.5, 0, 0, 0], [0] * 5, [0, 0, 0.5, 0, 0], [0, 0, 0, 0.5, 0]]
+    early = delivery_bonuses(delivered, terminated, 0.5, episode_limit=10)
+    th.testing.assert_close(early[:, 1:4].sum(dim=1), th.tensor([0.45, 0.0, 0.4, 0.35]))
+    at_exit = delivery_bonuses(delivered, terminated, 0.5, episode_limit=10, at_exit=True)
+    expected = th.zeros(4, 5)
+    expected[0, 3] = 0.45
+    th.testing.assert_close(at_exit, expected)
+
+
+def test_first_deliveries():
+    delivered = th.tensor([[False, True, True, False], [False, False, False, False]])
+    assert first_deliveries(delivered).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
+
+
+def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_path):
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=20, switch="fixed", **QUICK_DIAL)
+    model.learn(150)
+    assert model.stage == "discovery" and not model.policy.message_hints and model.exploration_rate == 0
+    model.learn(600, reset_num_timesteps=False)
+    assert model.stage == "utilization" and model.switch_episode == 20
+    assert model.policy.message_hints and model.exploration_rate == pytest.approx(0.3, abs=0.01)
+    assert not model._fictitious_targets
+    model.save(tmp_path / "ctdul.zip")
+    loaded = CTDUL.load(tmp_path / "ctdul.zip", env=spbmaze())
+    assert loaded.stage == "utilization" and loaded.switch_episode == 20 and loaded.policy.message_hints
+
+
+def test_ctdul_targets_and_rewards_change_with_the_stage():
+    model = CTDUL(
+        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, early_delivery=False, **QUICK_DIAL
+    )
+    model.learning_starts = 10**6
+    model.learn(400)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    assert batch.extras["message_delivered"].any()  # random play from the booths delivers
+    discovery = model._rewards(batch)
+    th.testing.assert_close(discovery, batch.rewards + 2.0 * batch.extras["mi"])
+    assert model._target_outputs(batch, 0).shape == batch.rewards.shape  # OBL's bootstrap per step
+    model.start_utilization()
+    delivered = batch.extras["message_delivered"] & batch.mask
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered))
+    model.early_delivery = True
+    left = 1 - th.arange(batch.rewards.shape[1]) / 20
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left)
+    model.bonus_at_exit = True
+    exits = batch.terminated & batch.mask
+    paid = delivery_bonuses(delivered, exits, 0.5, episode_limit=20, at_exit=True)
+    assert paid.sum() > 0 and (paid[~exits] == 0).all()
+    th.testing.assert_close(model._rewards(batch), batch.rewards + paid)
+    assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
+
+
+def test_ctdul_pays_the_mi_reward_after_the_switch_to_whom_it_is_told():
+    model = CTDUL(
+        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.0, **QUICK_DIAL
+    )
+    model.learning_starts = 10**6
+    model.learn(400)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    assert (batch.extras["mi"] > 0).any()
+    model.start_utilization()
+    model.utilization_beta = 0.1
+    paid = batch.rewards + 0.1 * batch.extras["mi"]
+    for agent_index in (None, 0, 1):
+        th.testing.assert_close(model._rewards(batch, agent_index), paid)
+    model.utilization_mi_agents = "sender"
+    th.testing.assert_close(model._rewards(batch, 0), paid)
+    th.testing.assert_close(model._rewards(batch, 1), batch.rewards)
+    # and the sender's TD targets see it, the receiver's do not
+    q_online = th.zeros(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
+    target_q = th.zeros(*batch.rewards.shape, 7)
+    sender, receiver = (model._double_q_targets(batch, k, q_online, target_q, 1) for k in (0, 1))
+    th.testing.assert_close(sender - receiver, 0.1 * batch.extras["mi"])
+    with pytest.raises(ValueError, match="utilization_mi_agents"):
+        CTDUL("MlpLstmPolicy", on_booths(), utilization_mi_agents="receiver", **QUICK_DIAL)
+
+
+def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
+    model = CTDUL(
+        "MlpLstmPolicy",
+        spbmaze(),
+        seed=0,
+        switch_check_freq=5,
+        switch_patience=2,
+        switch_threshold=0.5,
+        **QUICK_DIAL,
+    )
+    fractions = iter([0.6, 0.2, 0.7, 0.9])
+    model.greedy_delivery_fraction = lambda: next(fractions)
+    model.learn(1500, callback=None)
+    assert model.stage == "utilization"
+    assert model._switch_checks == [0.6, 0.2, 0.7, 0.9] and model.switch_episode == 20
+
+
+def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utilization_epsilon():
+    model = CTDUL(
+        "MlpLstmPolicy",
+        spbmaze(),
+        seed=0,
+        n_discovery_episodes=20,
+        switch="fixed",
+        discovery_initial_eps=0.4,
+        discovery_final_eps=0.1,
+        discovery_eps_decay=1e-3,
+        **QUICK_DIAL,
+    )
+    assert model.exploration_rate == 0.4
+    model.learn(100)
+    assert model.stage == "discovery"
+    steps = model.num_timesteps - model.learning_starts
+    assert model.exploration_rate == pytest.approx(max(0.1, 0.4 - 1e-3 * steps))
+    model.learn(600, reset_num_timesteps=False)
+    assert model.stage == "utilization"
+    steps = model.num_timesteps - model._switch_timestep
+    assert model.exploration_rate == pytest.approx(max(0.05, 0.3 - 2e-6 * steps))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"switch": "sometimes"},
+        {"discovery_targets": "qmix"},
+        {"switch_threshold": 1.5},
+        {"delivery_bonus": -1},
+        {"discovery_initial_eps": 1.5},
+        {"discovery_eps_decay": -1e-5},
+    ],
+)
+def test_bad_ctdul_settings_are_named(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        CTDUL("MlpLstmPolicy", spbmaze(), **kwargs)
+
+
+def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(tmp_path):
+    model = CTDUL(
+        "MlpLstmPolicy",
+        on_booths(),
+        seed=0,
+        n_discovery_episodes=10**6,
+        policy_kwargs={"mi_value_head": True},
+        **QUICK_DIAL,
+    )
+    model.learning_starts = 10**6
+    model.learn(400)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    online = {agent: model._unroll(batch, agent) for agent in ("sender", "receiver")}
+    losses = model._losses(batch, online)
+    # the MI head's target: the discounted MI reward to the episode's end, step by step
+    mi, mask = (2.0 * batch.extras["mi"]).numpy(), batch.mask.numpy()
+    returns = np.zeros_like(mi)
+    for t in reversed(range(mi.shape[1])):
+        later = returns[:, t + 1] if t + 1 < mi.shape[1] else 0.0
+        returns[:, t] = mask[:, t] * (mi[:, t] + model.gamma * later * (~batch.dones[:, t].numpy()))
+    taken = online["receiver"].mi_q_values[:, :-1].gather(-1, batch.actions[..., 1:2]).squeeze(-1)
+    expected = 0.5 * (((taken.detach().numpy() - returns) ** 2) * mask).sum() / mask.sum()
+    assert losses["receiver_mi_value_loss"].item() == pytest.approx(expected, rel=1e-5)
+    assert {"sender_mi_value_loss", "sender_mi_loss"} <= set(losses)
+    model.start_utilization()
+    assert not model.policy.mi_in_q_values
+    assert not any("mi" in name for name in model._losses(batch, online))
+    model.save(tmp_path / "ctdul.zip")
+    assert not CTDUL.load(tmp_path / "ctdul.zip").policy.mi_in_q_values  # the stage's Q-values
+
+
+def test_ctdul_sets_its_utilization_replay_ratio_at_the_switch_and_keeps_it_when_reloaded(tmp_path):
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, utilization_gradient_steps=3, **QUICK_DIAL)
+    assert model.gradient_steps == 1
+    model.start_utilization()
+    assert model.gradient_steps == 3
+    model.save(tmp_path / "ctdul.zip")
+    assert CTDUL.load(tmp_path / "ctdul.zip").gradient_steps == 3
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="utilization_gradient_steps"):
+            CTDUL("MlpLstmPolicy", on_booths(), utilization_gradient_steps=bad, **QUICK_DIAL)
