@@ -78,6 +78,9 @@ class CTDEvalCallback(EpisodeCallback):
 
     :param eval_env: a PBMaze env or a VecEnv of them (a VecEnv batches the evaluation).
     :param eval_freq: evaluate every this many training episodes (the paper: 20).
+    :param callback_after_eval: run after every evaluation, as in SB3's ``EvalCallback``; it may
+        stop training (SB3's ``StopTrainingOnRewardThreshold`` reads :attr:`best_mean_reward`,
+        the best greedy task return so far, and :attr:`last_mean_reward`).
     """
 
     def __init__(
@@ -89,8 +92,14 @@ class CTDEvalCallback(EpisodeCallback):
         deterministic: bool = True,
         seed: int | None = 0,
         verbose: int = 0,
+        callback_after_eval: BaseCallback | None = None,
     ):
         super().__init__(eval_freq, verbose)
+        self.callback_after_eval = callback_after_eval
+        if callback_after_eval is not None:
+            callback_after_eval.parent = self
+        self.best_mean_reward = -np.inf
+        self.last_mean_reward = -np.inf
         self.eval_env = eval_env
         self.n_eval_episodes = n_eval_episodes
         self.log_path = Path(log_path) if log_path is not None else None
@@ -98,9 +107,15 @@ class CTDEvalCallback(EpisodeCallback):
         self.seed = seed
         self.last_metrics: dict[str, Any] | None = None
 
+    def _init_callback(self) -> None:
+        if self.callback_after_eval is not None:
+            self.callback_after_eval.init_callback(self.model)
+
     def _on_episodes(self) -> bool:
         metrics = evaluate(self.model, self.eval_env, self.n_eval_episodes, self.deterministic, self.seed)
         self.last_metrics = metrics
+        self.last_mean_reward = metrics["mean_return"]
+        self.best_mean_reward = max(self.best_mean_reward, self.last_mean_reward)
         flat = flatten_metrics(metrics)
         for key, value in logger_metrics(metrics).items():
             if value is not None:
@@ -125,7 +140,7 @@ class CTDEvalCallback(EpisodeCallback):
                 f"steps to booth {metrics['steps_to_booth']:.2f}, "
                 f"channel live {metrics['channel_live_fraction']:.2f}"
             )
-        return True
+        return True if self.callback_after_eval is None else self.callback_after_eval.on_step()
 
 
 #: SB3's stdout logger cuts keys (less their ``tag/``, plus a 3-space indent) to this many

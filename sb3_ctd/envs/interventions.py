@@ -80,3 +80,25 @@ def intervened_token(token: int, mode: str, constant: int | None, rng: np.random
     if mode == "negated":
         return -token
     return int(rng.choice((-1, 1)))
+
+
+class SwappedExits(gym.ObservationWrapper):
+    """The maze with its exits swapped, as the agents see it: the sender is shown the other goal
+    (its goal one-hot reversed), so the exit that pays for the goal it sees is the other one. A
+    pair trained on the maze then delivers the wrong hint; re-learning the mapping measures how
+    fast a protocol adapts. Rewards, dynamics and ``info`` (whose ``goal`` is the goal that pays)
+    are the env's.
+
+    :param env: a PBMaze env with ``Dict`` observations (the central env, possibly wrapped).
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, gym.spaces.Dict) or "sender" not in space.spaces:
+            raise ValueError("SwappedExits needs the central PBMaze env (Dict observations)")
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        sender = observation["sender"].copy()
+        sender[-2:] = sender[-2:][::-1].copy()  # the goal one-hot is the sender's last two entries
+        return {**observation, "sender": sender}
