@@ -364,7 +364,7 @@ def test_a_dummy_vec_env_reports_the_same_infos():
     venv = make_env("SPBMaze-v0", n_envs=2, seed=0)
     venv.reset()
     central = PBMazeEnv()
-    central.reset(seed=0)  # make_vec_env seeds env i with seed + i
+    central.reset(seed=0)  # make_env (SB3's make_vec_env) seeds env i with seed + i
     _, _, _, infos = venv.step(np.array([(RIGHT, LEFT), (NOOP, NOOP)]))
     *_, expected = central.step((RIGHT, LEFT))
     assert infos[0]["sender_pos"] == expected["sender_pos"] and infos[0]["goal"] == expected["goal"]
