@@ -103,3 +103,37 @@ def test_paired_policy_takes_each_agent_from_its_policy():
     obs = {"sender": np.zeros((1, 10)), "receiver": np.zeros((1, 10))}
     actions, state = paired.predict(obs, None, np.ones(1, bool))
     assert actions.tolist() == [[RIGHT, LEFT]] and len(state) == 2
+
+
+def test_analyze_writes_the_json_and_the_figure_of_the_shipped_policy_and_a_model(tmp_path):
+    import json
+    from importlib.resources import files
+
+    from sb3_ctd import IQL
+    from sb3_ctd.analysis.report import analyze, load_policy, write_report
+    from sb3_ctd.registry import make_env
+
+    shipped = files("sb3_ctd.data").joinpath("ctdul_spbmaze.zip")
+    model = IQL("MlpLstmPolicy", make_env("SPBMaze-v0", 2, seed=0), seed=0)
+    model.save(tmp_path / "iql.zip")
+    policy, maze = load_policy(tmp_path / "iql.zip")
+    assert maze == SPBMAZE and policy.predict is not None
+    result = analyze([str(shipped), tmp_path / "iql.zip"], n_episodes=20)
+    assert result["per_model"][0]["interventions"]["intact"] == 1.0
+    assert result["per_model"][0]["interventions"]["negated"] == -0.5
+    mean_intact = (1.0 + result["per_model"][1]["interventions"]["intact"]) / 2
+    assert result["interventions"]["intact"] == pytest.approx(mean_intact)
+    assert len(result["cross_play"]["returns"]) == 2 and result["cross_play"]["returns"][0][0] == 1.0
+    json_path, png_path = write_report(result, tmp_path / "out")
+    assert json.loads(json_path.read_text())["interventions"] == result["interventions"]
+    assert png_path.stat().st_size > 10_000
+
+
+def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
+    from sb3_ctd.analysis.report import load_policy
+
+    with pytest.raises(ValueError, match="no such file"):
+        load_policy(tmp_path / "missing.zip")
+    (tmp_path / "text.zip").write_text("not a zip")
+    with pytest.raises(ValueError, match="not a model or policy zip"):
+        load_policy(tmp_path / "text.zip")
