@@ -55,12 +55,12 @@ class MAA2C(GlobalStateAlgorithm):
     with one update per 32 episodes, the Q-learners' 100 updates would leave it 3 200 episodes old.
 
     MAA2C is on-policy: it extends the package's episode loop
-(:class:`~sb3_ctd.common.base.RecurrentMultiAgentAlgorithm`), not its Q-learning base, with an
-on-policy buffer that holds one update's episodes (:class:`OnPolicyEpisodeBuffer`, the model's
-``rollout_buffer``). SB3's ``OnPolicyAlgorithm`` and its rollout buffer do not fit: the critic
-needs the global state, which is not an observation, the two actors need one recurrent state
-each through whole episodes (sb3-contrib's recurrent buffers carry one LSTM over one
-observation), and the actions need their behaviour probabilities under epsilon.
+    (:class:`~sb3_ctd.common.base.RecurrentMultiAgentAlgorithm`), not its Q-learning base, with an
+    on-policy buffer that holds one update's episodes (:class:`OnPolicyEpisodeBuffer`, the model's
+    ``rollout_buffer``). SB3's ``OnPolicyAlgorithm`` and its rollout buffer do not fit: the critic
+    needs the global state, which is not an observation, the two actors need one recurrent state
+    each through whole episodes (sb3-contrib's recurrent buffers carry one LSTM over one
+    observation), and the actions need their behaviour probabilities under epsilon.
 
     :param learning_rate: the actors' learning rate (the paper: 1e-4), or a schedule.
     :param critic_learning_rate: the critic's learning rate (the paper: 1e-4).
