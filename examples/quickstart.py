@@ -36,7 +36,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 import sb3_ctd  # noqa: F401  (registers the environments)
-from sb3_ctd import CTDUL, evaluate
+from sb3_ctd import CTDUL, PBMazeConfig, evaluate
+from sb3_ctd.analysis import interventions
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.envs.render import legend_entries, render_rgb_array
 from sb3_ctd.experiments import ctu, heatmap
@@ -181,6 +182,12 @@ def main(argv: list[str] | None = None) -> None:
         )
         policy = trained_ctdul()
         report(evaluate(policy, gym.make("sb3_ctd/SPBMaze-v0"), n_eval_episodes=100, seed=args.seed))
+    returns = interventions(policy, PBMazeConfig.spbmaze(), n_episodes=200, seed=args.seed)
+    print(
+        "   is the talk real? greedy return with the channel "
+        + ", ".join(f"{name} {returns[name]:.2f}" for name in ("intact", "constant", "noise", "negated"))
+        + " (random guessing: 0.25)"
+    )
     for goal in ("up", "down"):
         seed = next(s for s in range(args.seed, args.seed + 100) if _goal(s) == goal)
         frames, captions, maze, total = play_episode(seed, policy, quiet=goal == "down")

@@ -29,6 +29,7 @@ import torch as th
 from sb3_ctd import __version__
 from sb3_ctd.common.callbacks import format_duration
 from sb3_ctd.common.evaluation import evaluate
+from sb3_ctd.envs.pbmaze import maze_config
 from sb3_ctd.maze.core import ACTION_NAMES
 from sb3_ctd.registry.algorithms import ALGORITHMS
 from sb3_ctd.registry.envs import make_env
@@ -117,6 +118,43 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------- analyze
+def _analyze(args: argparse.Namespace) -> int:
+    from sb3_ctd.analysis.report import analyze, write_report  # matplotlib only when analysing
+
+    if args.episodes < 1:
+        raise SettingsError("--episodes must be >= 1")
+    config = None
+    if args.env_id is not None:
+        env_kwargs = parse_kwargs(args.env_kwargs, "env_kwargs")
+        try:
+            config = maze_config(make_env(args.env_id, 1, args.seed, env_kwargs))
+        except ValueError as error:
+            raise SettingsError(str(error)) from error
+    try:
+        result = analyze(
+            args.paths,
+            config,
+            args.episodes,
+            args.seed,
+            adapt=args.adaptation,
+            adapt_max_episodes=args.adaptation_episodes,
+        )
+    except ValueError as error:
+        raise SettingsError(str(error)) from error
+    json_path, png_path = write_report(result, args.out)
+    returns = result["interventions"]
+    print(
+        "greedy return with the channel "
+        + ", ".join(f"{name} {returns[name]:.2f}" for name in ("intact", "constant", "noise", "negated"))
+        + f" (random guessing 0.25); goal-token MI {result['signalling']['mi_bits']:.2f} bits"
+    )
+    if "cross_play" in result:
+        print(f"cross-play: same code in {result['cross_play']['shared_convention']:.0%} of pairs")
+    print(f"wrote {json_path} and {png_path}")
+    return 0
+
+
 # ---------------------------------------------------------------------------- experiment
 def _experiment(args: argparse.Namespace) -> int:
     module, _ = EXPERIMENTS[args.experiment]
@@ -162,6 +200,35 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate_parser.add_argument("--stochastic", action="store_true", help="sample actions instead of greedy")
     evaluate_parser.add_argument("--json", action="store_true", help="print JSON")
     evaluate_parser.set_defaults(handler=_evaluate)
+
+    analyze_parser = commands.add_parser(
+        "analyze",
+        help="is the talk real? interventions on the channel, signalling, cross-play",
+        description="Measure the protocol of saved models or policies (sb3_ctd.analysis): the task\n"
+        "return with the channel intact, constant, noisy or negated, the sender's signalling, the\n"
+        "token's causal influence on the receiver, and with several files the cross-play matrix.\n"
+        "Writes DIR/analysis.json and DIR/analysis.png.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    analyze_parser.add_argument(
+        "paths", nargs="+", metavar="PATH", help="model zips (model.save) or policy zips"
+    )
+    analyze_parser.add_argument(
+        "--env", dest="env_id", default=None, help="the maze (default: the first model's, else SPBMaze-v0)"
+    )
+    add_arguments(analyze_parser, TrainSettings, only=("env_kwargs",))
+    analyze_parser.add_argument("--out", type=Path, default=Path("outputs/analysis"), help="output directory")
+    analyze_parser.add_argument("--episodes", type=int, default=200, help="greedy episodes per measure")
+    analyze_parser.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    analyze_parser.add_argument(
+        "--adaptation",
+        action="store_true",
+        help="also train each model on the maze with swapped exits, and a new one from scratch",
+    )
+    analyze_parser.add_argument(
+        "--adaptation-episodes", type=int, default=20_000, help="episode budget of each adaptation run"
+    )
+    analyze_parser.set_defaults(handler=_analyze)
 
     experiment = commands.add_parser(
         "experiment", help="reproduce a figure of the paper", description="Reproduce a figure of the paper."

@@ -2,11 +2,13 @@
 
 Lowe et al. (2019, "On the pitfalls of measuring emergent communication") ask whether a listener's
 behaviour depends causally on the message. :class:`ChannelIntervention` answers it on any policy
-of the centrally controlled env: each token the receiver hears (the last entry of its observation,
-non-zero only on the step after a delivery) is kept, replaced by a constant, replaced by a uniform
-random token, or negated. Nothing else of the maze changes: the sender's hint, the rewards, the
-delivery noise and ``info`` stay as the env made them; ``info["heard_token"]`` says what the
-receiver was shown.
+of the centrally controlled env by changing the token the receiver hears (the last entry of its
+observation). The channel's message on a step is its token, silence included: a sender may hint
+for one goal and stay silent for the other, so the constant and noise interventions replace the
+token after *every* step on which the channel was live (the sender on a functional booth, the
+receiver on its booth), whatever the sender did; negation swaps the two hint tokens and leaves
+silence silent. Nothing else changes: the sender's actions, the rewards, the delivery noise and
+``info`` stay as the env made them; ``info["heard_token"]`` says what the receiver was shown.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ class ChannelIntervention(gym.Wrapper):
     """Replace the token the receiver hears on a :class:`~sb3_ctd.envs.pbmaze.PBMazeEnv`.
 
     :param env: a PBMaze env with ``Dict`` observations (the central env, possibly wrapped).
-    :param mode: ``"intact"`` (unchanged), ``"constant"`` (every heard token is ``token``),
-        ``"noise"`` (every heard token is -1 or +1 with probability 1/2 each, from the wrapper's
+    :param mode: ``"intact"`` (unchanged), ``"constant"`` (after every live step the receiver
+        hears ``token``), ``"noise"`` (after every live step it hears -1 or +1 with probability
+        1/2 each, from the wrapper's
         own generator, seeded by ``reset(seed=...)`` independently of the env's, which draws the
         goal from the same seed: the env's draws are untouched and the noise is not the goal), or
-        ``"negated"`` (-1 <-> +1).
+        ``"negated"`` (every delivered token flipped, -1 <-> +1; silence stays silent).
     :param token: the constant token, -1 or +1 (``mode="constant"`` only).
     """
 
@@ -47,31 +50,32 @@ class ChannelIntervention(gym.Wrapper):
             raise ValueError("ChannelIntervention needs the central PBMaze env (Dict observations)")
         self.mode, self.token = mode, token
         self._rng = np.random.default_rng()
+        self._live = False  # whether the channel is live in the state about to be acted in
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
             # a stream of its own: the env's generator, seeded by the same seed, draws the goal
             self._rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_NOISE_KEY,)))
         obs, info = self.env.reset(seed=seed, options=options)
-        return self._intervene(obs, info)
+        self._live = bool(info["channel_live"])
+        info["heard_token"] = int(obs["receiver"][-1])
+        return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        obs, info = self._intervene(obs, info)
-        return obs, reward, terminated, truncated, info
-
-    def _intervene(self, obs: dict[str, np.ndarray], info: dict[str, Any]):
         heard = int(obs["receiver"][-1])
-        if heard != 0 and self.mode != "intact":
+        if self.mode in ("constant", "noise") and self._live or self.mode == "negated" and heard:
             heard = intervened_token(heard, self.mode, self.token, self._rng)
             obs = {**obs, "receiver": obs["receiver"].copy()}
             obs["receiver"][-1] = heard
+        self._live = bool(info["channel_live"])
         info["heard_token"] = heard
-        return obs, info
+        return obs, reward, terminated, truncated, info
 
 
 def intervened_token(token: int, mode: str, constant: int | None, rng: np.random.Generator) -> int:
-    """What the receiver hears of a delivered ``token`` (-1 or +1) under the intervention ``mode``."""
+    """What the receiver hears after a live step whose token was ``token`` (-1, +1, or 0 for
+    silence) under the intervention ``mode``."""
     if mode == "intact":
         return token
     if mode == "constant":

@@ -36,3 +36,25 @@ class Pair:
         walk = np.where(t - heard_at < 4, RIGHT, exit_)
         receiver = np.where(heard != 0, walk, np.where(t < 2, LEFT, NOOP))
         return np.stack([sender, receiver], axis=1), (t + 1, heard, heard_at)
+
+
+class OneTokenPair:
+    """A protocol that hints for one goal only: the sender walks to its booth and says HINT-DOWN
+    for the down goal and nothing for up; the receiver waits on its booth and leaves for the down
+    exit once it hears +1, for the up exit if it has heard no +1 by step 6."""
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        n = len(obs["sender"])
+        zeros = np.zeros(n, dtype=int)
+        t, decided, decided_at = (zeros, zeros, zeros) if state is None else state
+        t, decided = np.where(episode_start, 0, t), np.where(episode_start, 0, decided)
+        token = obs["receiver"][:, -1].astype(int)
+        # decided: 0 waiting, 1 down (heard +1), -1 up (heard no +1 by step 6)
+        now = np.where(token == 1, 1, np.where(t >= 6, -1, 0))
+        decided_at = np.where((decided == 0) & (now != 0), t, decided_at)
+        decided = np.where(decided == 0, now, decided)
+        goal_up = obs["sender"][:, -2] == 1
+        sender = np.where(t < 3, RIGHT, np.where(goal_up, NOOP, HINT_DOWN))
+        walk = np.where(t - decided_at < 4, RIGHT, np.where(decided > 0, DOWN, UP))
+        receiver = np.where(decided != 0, walk, np.where(t < 2, LEFT, NOOP))
+        return np.stack([sender, receiver], axis=1), (t + 1, decided, decided_at)

@@ -17,7 +17,7 @@ from sb3_ctd.envs.interventions import ChannelIntervention, intervened_token
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import LEFT, RIGHT
-from tests.analysis.pairs import Pair
+from tests.analysis.pairs import OneTokenPair, Pair
 
 SPBMAZE = PBMazeConfig.spbmaze()
 N = 200
@@ -60,6 +60,20 @@ def test_a_perfect_pair_signals_one_bit_and_listens():
     assert returns["constant_-1"] == pytest.approx(ups * 1.0 + (1 - ups) * -0.5)
     influence = causal_influence(Pair(), SPBMAZE, N)
     assert influence["exit_change"] == 1.0 and influence["kl_bits"] is None  # scripted: no probabilities
+
+
+def test_silence_is_part_of_the_message_for_a_one_token_protocol():
+    """A sender that hints for one goal only encodes the other by silence: replacing the delivered
+    token alone would leave that information in place, so the constant and noise interventions
+    replace the token after every live step."""
+    signals = signalling(OneTokenPair(), SPBMAZE, N)
+    assert signals["convention"] == {"up": None, "down": 1} and signals["delivery_fraction"] < 0.6
+    returns = interventions(OneTokenPair(), SPBMAZE, N)
+    assert returns["intact"] == 1.0
+    assert returns["constant"] == pytest.approx(0.25, abs=0.1) and returns["noise"] == pytest.approx(
+        0.25, abs=0.1
+    )
+    assert returns["negated"] == pytest.approx(0.25, abs=0.1)  # down's +1 becomes -1: everyone goes up
 
 
 def test_a_sender_that_always_says_the_same_token_carries_no_information():
@@ -137,3 +151,19 @@ def test_load_policy_refuses_what_is_not_a_policy(tmp_path):
     (tmp_path / "text.zip").write_text("not a zip")
     with pytest.raises(ValueError, match="not a model or policy zip"):
         load_policy(tmp_path / "text.zip")
+
+
+def test_sb3_ctd_analyze_on_the_shipped_policy(tmp_path, capsys):
+    import json
+    from importlib.resources import files
+
+    from sb3_ctd.cli import main
+
+    shipped = str(files("sb3_ctd.data").joinpath("ctdul_spbmaze.zip"))
+    assert main(["analyze", shipped, "--episodes", "20", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "intact 1.00" in out and "negated -0.50" in out
+    result = json.loads((tmp_path / "analysis.json").read_text())
+    assert result["interventions"]["intact"] == 1.0 and "cross_play" not in result
+    assert main(["analyze", str(tmp_path / "missing.zip"), "--out", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err
