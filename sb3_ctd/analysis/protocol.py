@@ -20,10 +20,11 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
+from sb3_ctd.common.evaluation import RecurrentPredictor
 from sb3_ctd.envs.interventions import ChannelIntervention
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.config import PBMazeConfig
@@ -33,16 +34,8 @@ from sb3_ctd.maze.core import ACTION_TOKEN, GOAL_NAMES
 TOKEN_NAMES = {-1: "-1", 1: "+1"}
 
 
-class RecurrentPolicy(Protocol):
-    """What the measures need of a policy: SB3's recurrent ``predict`` on the central env."""
-
-    def predict(
-        self,
-        observation: dict[str, np.ndarray],
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, Any]: ...
+#: What the measures play: SB3's recurrent ``predict`` on the central env's batched observations.
+RecurrentPolicy = RecurrentPredictor
 
 
 @dataclass
@@ -239,6 +232,7 @@ class PairedPolicy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
     ) -> tuple[np.ndarray, Any]:
+        """Joint actions: the sender's of one policy, the receiver's of the other."""
         sender_state, receiver_state = (None, None) if state is None else state
         a, sender_state = self.sender.predict(observation, sender_state, episode_start, deterministic)
         b, receiver_state = self.receiver.predict(observation, receiver_state, episode_start, deterministic)
