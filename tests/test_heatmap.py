@@ -75,6 +75,8 @@ def test_quickstart_example_trains_ctdul_replays_a_solved_policy_and_draws_the_h
     assert "still in discovery" in printed and "not solved yet" in printed
     assert "task return 1.00 over 100 episodes" in printed
     assert "(hint heard)" in printed and "return +1.0" in printed
+    # the shipped policy listens: random guessing once the channel is constant, -0.5 once negated
+    assert "intact 1.00, constant 0.25" in printed and "negated -0.50" in printed
     assert (tmp_path / "ctdul" / "model.zip").exists()
     assert matplotlib.image.imread(tmp_path / "ctdul_curve.png").shape[0] > 200
     for goal in ("up", "down"):
