@@ -117,13 +117,19 @@ def test_a_checkpoint_of_a_dial_model_holds_both_replays(tmp_path):
     assert len(loaded.dial_replay_buffer) == len(model.dial_replay_buffer) > 0
 
 
-def test_mirrored_exits_are_true_episodes_of_the_other_goal():
+@pytest.fixture(scope="module")
+def mirroring() -> DIAL:
+    """A DIAL model with mirrored exits whose replays hold 6 000 steps of random play from the booths."""
+    return filled_dial(steps=6000, dru_sigma=0.0, mirror_exits=True)
+
+
+def test_mirrored_exits_are_true_episodes_of_the_other_goal(mirroring):
     """Replayed through the simulator with the other goal, the relabelled actions give exactly the
     relabelled observations and rewards."""
     from sb3_ctd.dial.dial import mirrored_exits
     from sb3_ctd.maze.core import Maze
 
-    model = filled_dial(steps=6000)
+    model = mirroring
     maze = Maze.from_config(model.maze_config)
     batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
     mirrored = mirrored_exits(maze, batch)
@@ -147,8 +153,8 @@ def test_mirrored_exits_are_true_episodes_of_the_other_goal():
         assert result.terminated
 
 
-def test_mirrored_exits_reach_the_senders_message_head():
-    model = filled_dial(steps=6000, dru_sigma=0.0, mirror_exits=True)
+def test_mirrored_exits_reach_the_senders_message_head(mirroring):
+    model = mirroring
     batch = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
     model.policy.q_net.zero_grad()
     losses = model._mirror_losses(batch)

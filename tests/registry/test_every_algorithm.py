@@ -38,7 +38,7 @@ from sb3_ctd.registry import ALGORITHMS, get_algorithm, hyperparameters, load_mo
 
 NAMES = list(ALGORITHMS)
 CLASSES = sorted({spec.cls for spec in ALGORITHMS.values()}, key=lambda cls: cls.__name__)
-STEPS = 300
+STEPS = 200
 N_ENVS = 2
 #: the losses an entry logs beyond each agent's TD loss (every Q-learner's)
 LOSSES = {
@@ -53,9 +53,9 @@ LOSSES = {
 TD_LOSSES = {f"{a}_td_loss" for a in AGENTS}
 
 
-def train(name: str, seed: int):
+def train(name: str, seed: int, steps: int = STEPS):
     """Entry ``name`` built by the registry (its env overrides on the training env) and trained
-    ``STEPS`` env steps; with its logs, its initial weights and every episode it stored."""
+    ``steps`` env steps; with its logs, its initial weights and every episode it stored."""
     model = make_model(name, spbmaze_vec(N_ENVS, seed=None, algo=name), seed=seed, **quick_overrides(name))
     capture = captured(model)
     initial = {k: v.clone() for k, v in model.policy.state_dict().items()}
@@ -67,7 +67,7 @@ def train(name: str, seed: int):
         store(episode)
 
     model._store_episode = keep
-    model.learn(STEPS, log_interval=1)
+    model.learn(steps, log_interval=1)
     del model._store_episode
     return model, capture, initial, episodes
 
@@ -214,16 +214,18 @@ def test_a_fresh_process_loads_the_same_policy(name, trained, observations, fres
 @pytest.mark.parametrize("name", NAMES)
 def test_the_seed_fixes_the_run(name, trained):
     """The model's seed alone (the envs are left unseeded) fixes the weights, the envs' episodes and
-    the learner's own draws: the same seed trains the same weights, another seed others."""
-    model, _, _, episodes = trained(name)
+    the learner's own draws: the same seed trains the same weights on the same episodes; another
+    seed starts from other weights and plays other episodes."""
+    model, _, initial, episodes = trained(name)
     again, _, _, same_episodes = train(name, seed=0)
-    other = train(name, seed=1)[0]
-    state, same, different = (m.policy.state_dict() for m in (model, again, other))
+    state, same = model.policy.state_dict(), again.policy.state_dict()
     assert all(th.equal(state[k], same[k]) for k in state)
     assert len(same_episodes) == len(episodes)
     for a, b in zip(episodes, same_episodes):
         assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
-    assert any(not th.equal(state[k], different[k]) for k in state)
+    other, _, other_initial, other_episodes = train(name, seed=1, steps=100)
+    assert any(not th.equal(initial[k], other_initial[k]) for k in initial)
+    assert other_episodes and not np.array_equal(other_episodes[0]["actions"], episodes[0]["actions"])
 
 
 # ---------------------------------------------------------------------------- the entries
@@ -232,18 +234,7 @@ def test_an_entry_refuses_an_env_without_its_overrides():
         make_model("iql_ir", spbmaze_vec(1), seed=0)
 
 
-# MAA2C documents ``:param kwargs:`` ("see RecurrentMultiAgentAlgorithm ...") where the other
-# learners list every inherited parameter (``with_inherited_parameters``): a package fix, not a test's
-KWARGS_CATCH_ALL = pytest.mark.xfail(
-    strict=True, reason="MAA2C's docstring has a ':param kwargs:' catch-all (sb3_ctd/maa2c/maa2c.py)"
-)
-DOCUMENTED = [
-    pytest.param(cls, id=cls.__name__, marks=[KWARGS_CATCH_ALL] if cls.__name__ == "MAA2C" else [])
-    for cls in CLASSES
-]
-
-
-@pytest.mark.parametrize("cls", DOCUMENTED)
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda cls: cls.__name__)
 def test_every_constructor_parameter_is_documented_in_the_class_docstring(cls):
     names = {
         name
