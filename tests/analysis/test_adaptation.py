@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scripted_pairs import Pair
 
 from sb3_ctd import IQL
 from sb3_ctd.analysis.adaptation import adaptation, episodes_to_threshold, swapped_env
@@ -12,7 +13,6 @@ from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.envs.interventions import SwappedExits
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.config import PBMazeConfig
-from tests.analysis.pairs import Pair
 
 SPBMAZE = PBMazeConfig.spbmaze()
 TINY = {"policy_kwargs": {"lstm_hidden_size": 8, "hidden_size": 8}, "learning_starts": 100}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scripted_pairs import OneTokenPair, Pair
 
 from sb3_ctd.analysis.protocol import (
     PairedPolicy,
@@ -17,7 +18,6 @@ from sb3_ctd.envs.interventions import ChannelIntervention, intervened_token
 from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import LEFT, RIGHT
-from tests.analysis.pairs import OneTokenPair, Pair
 
 SPBMAZE = PBMazeConfig.spbmaze()
 N = 200
