@@ -122,7 +122,7 @@ def plot(result: dict[str, Any]) -> Figure:
     for row in values:
         ax.plot(range(len(BARS)), row, "o", color="#1f4e79", ms=4)
     ax.axhline(0.25, ls="--", color="grey", lw=1, label="random guessing (0.25)")
-    ax.set_xticks(range(len(BARS)), [b.replace("_", " ") for b in BARS])
+    ax.set_xticks(range(len(BARS)), [b.replace("constant_", "constant\n") for b in BARS])
     ax.set_ylim(-0.6, 1.05)
     ax.set_ylabel("greedy task return")
     ax.set_title(f"The channel intervened on ({len(values)} model(s), {result['n_episodes']} episodes)")
