@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch as th
 from helpers import MI_NOISELESS, on_booths, spbmaze
+from scripted_pairs import Pair
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
@@ -220,33 +221,10 @@ def test_package_exports():
         assert name in sb3_ctd.__all__ and hasattr(sb3_ctd, name)
 
 
-class Protocol:
-    """A closed-loop protocol on SPBMaze: the sender walks to its booth and hints the goal (or the
-    other one, ``lie``); the receiver waits on its booth for a token, walks the 4 cells to the
-    junction and takes the exit the token names. State per env: (step, token heard, step heard)."""
-
-    def __init__(self, lie: bool = False):
-        self.lie = lie
-
-    def predict(self, obs, state=None, episode_start=None, deterministic=False):
-        n = len(obs["sender"])
-        zeros = np.zeros(n, dtype=int)
-        t, heard, heard_at = (zeros, zeros, zeros) if state is None else state
-        t, heard = np.where(episode_start, 0, t), np.where(episode_start, 0, heard)
-        token = obs["receiver"][:, -1].astype(int)
-        heard_at = np.where((heard == 0) & (token != 0), t, heard_at)
-        heard = np.where(token != 0, token, heard)
-        goal_up = obs["sender"][:, -2] == 1
-        sender = np.where(t < 3, RIGHT, np.where(goal_up != self.lie, HINT_UP, HINT_DOWN))
-        exit_ = np.where(heard < 0, UP, DOWN)
-        walk = np.where(t - heard_at < 4, RIGHT, exit_)
-        receiver = np.where(heard != 0, walk, np.where(t < 2, LEFT, NOOP))
-        return np.stack([sender, receiver], axis=1), (t + 1, heard, heard_at)
-
-
 @pytest.mark.parametrize("lie", [False, True])
 def test_utilization_metrics_of_a_protocol_by_hand(lie):
-    metrics = evaluate(Protocol(lie), spbmaze(), n_eval_episodes=20, seed=0)
+    # a closed-loop protocol (scripted_pairs.Pair): the sender hints the goal, or the other one
+    metrics = evaluate(Pair(code="lie" if lie else "truth"), spbmaze(), n_eval_episodes=20, seed=0)
     assert metrics["delivery_fraction"] == 1.0 and metrics["delivery_exit_fraction"] == 1.0
     assert metrics["correct_after_delivery"] == (0.0 if lie else 1.0)
     assert metrics["mean_return"] == (-0.5 if lie else 1.0)
