@@ -139,6 +139,7 @@ def _analyze(args: argparse.Namespace) -> int:
             args.seed,
             adapt=args.adaptation,
             adapt_max_episodes=args.adaptation_episodes,
+            adapt_log_dir=args.out,
         )
     except ValueError as error:
         raise SettingsError(str(error)) from error

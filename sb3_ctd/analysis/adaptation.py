@@ -42,15 +42,17 @@ def episodes_to_threshold(
     eval_freq: int = 100,
     n_eval_episodes: int = 100,
     seed: int = 0,
+    log_path: str | Path | None = None,
 ) -> int | None:
     """Train ``model`` on its env until a greedy evaluation (every ``eval_freq`` episodes, on
     ``eval_env`` re-seeded with ``seed``) reaches ``threshold``: the episodes it took, or None
-    within ``max_episodes``."""
+    within ``max_episodes``. ``log_path``: a CSV of the evaluations (:class:`CTDEvalCallback`'s)."""
     assert model.env is not None
     evaluator = CTDEvalCallback(
         eval_env,
         eval_freq,
         n_eval_episodes,
+        log_path=log_path,
         seed=seed,
         callback_after_eval=StopTrainingOnRewardThreshold(threshold),
     )
@@ -80,15 +82,21 @@ def adaptation(
     max_episodes: int = 20_000,
     eval_freq: int = 100,
     n_eval_episodes: int = 100,
+    log_dir: str | Path | None = None,
 ) -> Adaptation:
     """Continue training the model saved at ``model_path`` on ``config`` with swapped exits, and
-    train a new ``algo`` model (registry name, its defaults) there from scratch, seed ``seed``."""
+    train a new ``algo`` model (registry name, its defaults) there from scratch, seed ``seed``.
+    ``log_dir``: the evaluations of both as ``adaptation_trained.csv`` and ``adaptation_scratch.csv``."""
     eval_env = swapped_env(config, min(n_eval_episodes, 10), seed + 1)
     trained = load_model(model_path, env=swapped_env(config, n_envs, seed))
     before = evaluate(trained, eval_env, n_eval_episodes, seed=seed)["mean_return"]
     scratch = make_model(algo, swapped_env(config, n_envs, seed), seed=seed)
+    logs: tuple[Path | None, Path | None] = (None, None)
+    if log_dir is not None:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        logs = (Path(log_dir) / "adaptation_trained.csv", Path(log_dir) / "adaptation_scratch.csv")
     from_trained, from_scratch = (
-        episodes_to_threshold(model, eval_env, threshold, max_episodes, eval_freq, n_eval_episodes, seed)
-        for model in (trained, scratch)
+        episodes_to_threshold(model, eval_env, threshold, max_episodes, eval_freq, n_eval_episodes, seed, log)
+        for model, log in zip((trained, scratch), logs)
     )
     return Adaptation(from_trained, from_scratch, float(before))

@@ -51,12 +51,14 @@ def analyze(
     seed: int = 0,
     adapt: bool = False,
     adapt_max_episodes: int = 20_000,
+    adapt_log_dir: str | Path | None = None,
 ) -> dict[str, Any]:
     """Every measure of :mod:`sb3_ctd.analysis.protocol` for the policies saved at ``paths`` on
     ``config`` (default: the first model's maze, else SPBMaze): ``interventions``,
     ``signalling`` and ``causal_influence`` as the mean over the policies with each policy's
     under ``per_model``, ``cross_play`` with two or more, and, with ``adapt`` (model zips only:
-    it trains), each model's :func:`~sb3_ctd.analysis.adaptation.adaptation`."""
+    it trains), each model's :func:`~sb3_ctd.analysis.adaptation.adaptation` (its evaluations as
+    CSV files in ``adapt_log_dir/model_K`` where given)."""
     if not paths:
         raise ValueError("give at least one model or policy file")
     loaded = [load_policy(p) for p in paths]
@@ -84,8 +86,12 @@ def analyze(
     if len(policies) > 1:
         result["cross_play"] = cross_play(policies, config, n_episodes, seed)
     if adapt:
+        logs = [
+            None if adapt_log_dir is None else Path(adapt_log_dir) / f"model_{k}" for k in range(len(paths))
+        ]
         result["adaptation"] = [
-            asdict(adaptation(path, config, seed=seed, max_episodes=adapt_max_episodes)) for path in paths
+            asdict(adaptation(path, config, seed=seed, max_episodes=adapt_max_episodes, log_dir=log))
+            for path, log in zip(paths, logs)
         ]
     return result
 

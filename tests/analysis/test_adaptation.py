@@ -60,9 +60,13 @@ def test_adaptation_of_a_saved_model(tmp_path):
         max_episodes=20,
         eval_freq=10,
         n_eval_episodes=4,
+        log_dir=tmp_path / "logs",
     )
     assert result.from_trained is None and result.from_scratch is None
     assert -0.5 <= result.return_before <= 1.0
+    for name in ("trained", "scratch"):  # one row per evaluation: at 10 and 20 episodes
+        rows = (tmp_path / "logs" / f"adaptation_{name}.csv").read_text().splitlines()
+        assert len(rows) == 3 and rows[0].startswith("episodes,")
 
 
 def test_mean_return_of_records():
