@@ -20,7 +20,9 @@ def eval_rows(run):
         ]
 
 
+# one worker: the runs train in the test process, without a worker's start-up
 TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
+TINY += ["--workers", "1"]
 
 
 def test_solved_from_needs_a_run_of_good_evaluations():

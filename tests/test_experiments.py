@@ -12,7 +12,9 @@ from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import Maze
 from sb3_ctd.training import SettingsError
 
+# one worker: the runs train in the test process, without a worker's start-up
 TINY = ["--quick", "--episodes", "16", "--seeds", "1", "--eval-episodes", "2", "--n-envs", "2"]
+TINY += ["--workers", "1"]
 
 
 def _png(path):

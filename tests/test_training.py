@@ -152,6 +152,11 @@ def test_logger_keys_of_every_metric_are_distinct_within_36_characters():
 # ---------------------------------------------------------------------------- the experiments' runner
 def test_an_experiment_reports_each_job_and_its_status(tmp_path: Path, monkeypatch, capsys, tiny_settings):
     monkeypatch.setattr(runner, "STATUS_EVERY", 0.05)
+
+    def no_pool(*args, **kwargs):
+        raise AssertionError("one worker runs the jobs in this process")
+
+    monkeypatch.setattr(runner, "ProcessPoolExecutor", no_pool)
     jobs = [TrainJob(**vars(tiny_settings(tmp_path / f"seed_{s}", seed=s)), label="IQL") for s in (0, 1)]
     results = run_jobs(jobs, workers=1)
     assert [r.episodes for r in results] == [12, 12]

@@ -135,8 +135,9 @@ def run_jobs(
     jobs: Sequence[TrainJob], workers: int | None = None, ray_address: str | None = None
 ) -> list[TrainResult]:
     """Run every job (checked first, :func:`check_jobs`); ``workers`` processes at once (default:
-    one per core), or on Ray. Each worker is sent its job's registry entry, so that an algorithm
-    registered by the calling script (not by the package) trains there too. Prints a line as each
+    one per core; with one, the jobs run one after another in this process), or on Ray. Each
+    worker is sent its job's registry entry, so that an algorithm registered by the calling script
+    (not by the package) trains there too. Prints a line as each
     job finishes and a status line every :data:`STATUS_EVERY` seconds.
 
     :param ray_address: run on a Ray cluster, one CPU per job: ``"auto"`` (the cluster this
@@ -158,6 +159,20 @@ def run_jobs(
             refs, lambda pending: ray.wait(list(pending), num_returns=1, timeout=STATUS_EVERY)[0], ray.get
         )
     workers = workers or min(len(jobs), os.cpu_count() or 1)
+    if workers == 1:  # one run at a time: here, without a worker process's start-up (imports)
+        announced: set[int] = set()
+
+        def next_job(pending: Collection[int]) -> list[int]:
+            """The next job, after a status line (an empty wait) before each one starts."""
+            index = min(pending)
+            if index in announced:
+                return [index]
+            announced.add(index)
+            return []
+
+        return status.collect(
+            {i: i for i in range(len(jobs))}, next_job, lambda index: train_run(jobs[index], echo=False)
+        )
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
         futures = {pool.submit(_run_job, job, _entry(job)): i for i, job in enumerate(jobs)}
         return status.collect(

@@ -85,14 +85,16 @@ def test_a_sender_that_always_says_the_same_token_carries_no_information():
 
 
 def test_a_receiver_that_ignores_the_channel_is_not_moved_by_it():
-    returns = interventions(Pair(listen=False), SPBMAZE, N)
-    assert len(set(returns.values())) == 1 and returns["intact"] == pytest.approx(0.25, abs=0.1)
-    assert causal_influence(Pair(listen=False), SPBMAZE, N)["exit_change"] == 0.0
+    returns = interventions(Pair(listen=False), SPBMAZE, 50)
+    ups = np.mean([r.goal == "up" for r in play(Pair(), SPBMAZE, 50)])
+    for value in returns.values():  # always the up exit, whatever it hears
+        assert value == pytest.approx(ups * 1.0 + (1 - ups) * -0.5)
+    assert causal_influence(Pair(listen=False), SPBMAZE, 50)["exit_change"] == 0.0
 
 
 def test_cross_play_of_two_conventions():
     truth, swapped = Pair(), Pair(code="swapped", receiver_code="swapped")
-    result = cross_play([truth, swapped], SPBMAZE, N)
+    result = cross_play([truth, swapped], SPBMAZE, 50)
     assert result["returns"][0][0] == result["returns"][1][1] == 1.0
     assert result["returns"][0][1] == result["returns"][1][0] == -0.5  # each hears the other's code negated
     assert result["conventions"] == [{"up": -1, "down": 1}, {"up": 1, "down": -1}]
