@@ -109,11 +109,15 @@ def mean_return(records: Sequence[EpisodeRecord]) -> float:
     return float(np.mean([r.task_return for r in records]))
 
 
+def _tokens_per_goal(records: Sequence[EpisodeRecord]) -> dict[str, Counter[int]]:
+    """Per goal, how often the sender delivered each token."""
+    return {goal: Counter(t for r in records if r.goal == goal for t in r.delivered) for goal in GOAL_NAMES}
+
+
 def token_distribution(records: Sequence[EpisodeRecord]) -> dict[str, dict[str, float]]:
     """Per goal, the fraction of its delivered tokens that were -1 and +1 (empty: none delivered)."""
     out: dict[str, dict[str, float]] = {}
-    for goal in GOAL_NAMES:
-        counts = Counter(t for r in records if r.goal == goal for t in r.delivered)
+    for goal, counts in _tokens_per_goal(records).items():
         total = sum(counts.values())
         out[goal] = {name: counts[t] / total for t, name in TOKEN_NAMES.items()} if total else {}
     return out
@@ -135,30 +139,41 @@ def speaker_consistency(records: Sequence[EpisodeRecord]) -> float | None:
     sender that says one token per goal, 0.5 for one whose token is a coin flip (None: nothing
     delivered). A sender that says the same token for both goals is consistent but carries no
     information (see :func:`goal_token_mi`)."""
-    agreeing = total = 0
-    for goal in GOAL_NAMES:
-        counts = Counter(t for r in records if r.goal == goal for t in r.delivered)
-        agreeing += max(counts.values(), default=0)
-        total += sum(counts.values())
-    return agreeing / total if total else None
+    per_goal = _tokens_per_goal(records).values()
+    total = sum(sum(counts.values()) for counts in per_goal)
+    return sum(max(counts.values(), default=0) for counts in per_goal) / total if total else None
 
 
 def convention(records: Sequence[EpisodeRecord]) -> dict[str, int | None]:
     """The sender's code: per goal, its most frequent delivered token (None: none delivered)."""
-    out: dict[str, int | None] = {}
-    for goal in GOAL_NAMES:
-        counts = Counter(t for r in records if r.goal == goal for t in r.delivered)
-        out[goal] = counts.most_common(1)[0][0] if counts else None
-    return out
+    return {
+        goal: counts.most_common(1)[0][0] if counts else None
+        for goal, counts in _tokens_per_goal(records).items()
+    }
 
 
-def signalling(
+#: The channel interventions of :func:`interventions`: name -> (``ChannelIntervention`` mode, token).
+INTERVENTION_PLAYS = {
+    "intact": ("intact", None),
+    **{f"constant_{name}": ("constant", token) for token, name in TOKEN_NAMES.items()},
+    "noise": ("noise", None),
+    "negated": ("negated", None),
+}
+
+
+def play_interventions(
     policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
-) -> dict[str, Any]:
-    """The sender's side of the protocol: ``token_distribution`` per goal, ``mi_bits`` (goal vs
-    token), ``consistency`` (:func:`speaker_consistency`), ``convention`` (goal -> token) and
-    ``delivery_fraction`` (episodes with a delivered token)."""
-    records = play(policy, config, n_episodes, seed)
+) -> dict[str, list[EpisodeRecord]]:
+    """The episodes of every intervention of :data:`INTERVENTION_PLAYS`, on the same seeds: what
+    :func:`interventions`, :func:`signalling` and :func:`causal_influence` are computed from."""
+    return {
+        name: play(policy, config, n_episodes, seed, mode, token)
+        for name, (mode, token) in INTERVENTION_PLAYS.items()
+    }
+
+
+def signalling_of(records: Sequence[EpisodeRecord]) -> dict[str, Any]:
+    """:func:`signalling` of episodes played with the channel intact."""
     return {
         "token_distribution": token_distribution(records),
         "mi_bits": goal_token_mi(records),
@@ -168,35 +183,17 @@ def signalling(
     }
 
 
-def interventions(
-    policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
-) -> dict[str, float]:
-    """Greedy task returns with the channel ``intact``, ``constant`` (the mean over the constant
-    tokens -1 and +1, each also under ``constant_-1`` / ``constant_+1``), ``noise`` and
-    ``negated``, on the same episodes' seeds."""
-    out = {"intact": mean_return(play(policy, config, n_episodes, seed))}
-    for token, name in TOKEN_NAMES.items():
-        out[f"constant_{name}"] = mean_return(play(policy, config, n_episodes, seed, "constant", token))
+def interventions_of(plays: dict[str, list[EpisodeRecord]]) -> dict[str, float]:
+    """:func:`interventions` of the episodes of :func:`play_interventions`."""
+    out = {name: mean_return(records) for name, records in plays.items()}
     out["constant"] = float(np.mean([out[f"constant_{name}"] for name in TOKEN_NAMES.values()]))
-    for mode in ("noise", "negated"):
-        out[mode] = mean_return(play(policy, config, n_episodes, seed, mode))
     return out
 
 
-def causal_influence(
-    policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
+def causal_influence_of(
+    intact: Sequence[EpisodeRecord], negated: Sequence[EpisodeRecord]
 ) -> dict[str, float | None]:
-    """How much the heard token moves the receiver, over the episodes in which it hears one:
-
-    - ``exit_change``: the fraction whose exit differs when every heard token is negated (same
-      seeds; both runs identical up to the first heard token);
-    - ``kl_bits``: the mean KL divergence (bits) of the receiver's action distribution on the step
-      it first hears a token, from the one it would have with that token negated, at the same
-      recurrent state (None for a policy without ``action_probabilities``);
-    - ``action_change``: the fraction of those steps whose most likely action differs.
-    """
-    intact = play(policy, config, n_episodes, seed)
-    negated = play(policy, config, n_episodes, seed, "negated")
+    """:func:`causal_influence` of the same episodes played intact and negated."""
     heard = [k for k, r in enumerate(intact) if r.heard]
     out: dict[str, float | None] = {
         "exit_change": float(np.mean([intact[k].exit != negated[k].exit for k in heard])) if heard else None,
@@ -213,6 +210,41 @@ def causal_influence(
         out["kl_bits"] = float(np.mean(np.sum(p * np.log2(p / q), axis=-1)))
         out["action_change"] = float(np.mean(p.argmax(-1) != q.argmax(-1)))
     return out
+
+
+def signalling(
+    policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
+) -> dict[str, Any]:
+    """The sender's side of the protocol: ``token_distribution`` per goal, ``mi_bits`` (goal vs
+    token), ``consistency`` (:func:`speaker_consistency`), ``convention`` (goal -> token) and
+    ``delivery_fraction`` (episodes with a delivered token)."""
+    return signalling_of(play(policy, config, n_episodes, seed))
+
+
+def interventions(
+    policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
+) -> dict[str, float]:
+    """Greedy task returns with the channel ``intact``, ``constant`` (the mean over the constant
+    tokens -1 and +1, each also under ``constant_-1`` / ``constant_+1``), ``noise`` and
+    ``negated``, on the same episodes' seeds."""
+    return interventions_of(play_interventions(policy, config, n_episodes, seed))
+
+
+def causal_influence(
+    policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
+) -> dict[str, float | None]:
+    """How much the heard token moves the receiver, over the episodes in which it hears one:
+
+    - ``exit_change``: the fraction whose exit differs when every heard token is negated (same
+      seeds; both runs identical up to the first heard token);
+    - ``kl_bits``: the mean KL divergence (bits) of the receiver's action distribution on the step
+      it first hears a token, from the one it would have with that token negated, at the same
+      recurrent state (None for a policy without ``action_probabilities``);
+    - ``action_change``: the fraction of those steps whose most likely action differs.
+    """
+    return causal_influence_of(
+        play(policy, config, n_episodes, seed), play(policy, config, n_episodes, seed, "negated")
+    )
 
 
 class PairedPolicy:

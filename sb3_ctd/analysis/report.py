@@ -14,7 +14,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sb3_ctd.analysis.adaptation import adaptation
-from sb3_ctd.analysis.protocol import RecurrentPolicy, causal_influence, cross_play, interventions, signalling
+from sb3_ctd.analysis.protocol import (
+    RecurrentPolicy,
+    causal_influence_of,
+    cross_play,
+    interventions_of,
+    play_interventions,
+    signalling_of,
+)
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.registry import load_model
@@ -66,12 +73,13 @@ def analyze(
     policies = [policy for policy, _ in loaded]
     per_model: list[dict[str, Any]] = []
     for path, policy in zip(paths, policies):
+        plays = play_interventions(policy, config, n_episodes, seed)  # each intervention played once
         per_model.append(
             {
                 "path": str(path),
-                "interventions": interventions(policy, config, n_episodes, seed),
-                "signalling": signalling(policy, config, n_episodes, seed),
-                "causal_influence": causal_influence(policy, config, n_episodes, seed),
+                "interventions": interventions_of(plays),
+                "signalling": signalling_of(plays["intact"]),
+                "causal_influence": causal_influence_of(plays["intact"], plays["negated"]),
             }
         )
     result: dict[str, Any] = {
