@@ -64,7 +64,8 @@ class ChannelIntervention(gym.Wrapper):
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         heard = int(obs["receiver"][-1])
-        if self.mode in ("constant", "noise") and self._live or self.mode == "negated" and heard:
+        replaces_live_step = self.mode in ("constant", "noise") and self._live
+        if replaces_live_step or (self.mode == "negated" and heard):
             heard = intervened_token(heard, self.mode, self.token, self._rng)
             obs = {**obs, "receiver": obs["receiver"].copy()}
             obs["receiver"][-1] = heard
