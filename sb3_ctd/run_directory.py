@@ -64,7 +64,9 @@ def resume_point(settings: TrainSettings, run: dict[str, Any]) -> dict[str, Any]
             f"{out} holds a run with other settings ({', '.join(changed)}); use another {FIELD}", "out"
         )
     have = (checkpoint if checkpoint is not None else final or {})[unit]
-    if final is not None and recorded["budget"][unit] <= asked <= have:
+    # a run stopped by its stop rule is finished for any budget (the rule is part of the run)
+    solved = final is not None and final.get("solved", False) and final[unit] == have
+    if final is not None and (solved or recorded["budget"][unit] <= asked <= have):
         return TrainResult(
             out,
             config.get("algorithm", ""),

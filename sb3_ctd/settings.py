@@ -100,6 +100,13 @@ class TrainSettings:
     )
     eval_freq: int = _setting(20, "evaluate every E episodes", minimum=0, zero="never")
     eval_episodes: int = _setting(20, "episodes per evaluation", minimum=1)
+    stop_when_solved: int = _setting(
+        0,
+        "stop once the greedy task return has held >= 0.95 for N evaluations in a row (the run is "
+        "then finished)",
+        minimum=0,
+        zero="train to the budget",
+    )
     checkpoint_freq: int = _setting(500, "checkpoint every N episodes", minimum=0, zero="never")
     log_interval: int = _setting(100, "log training stats every N episodes")
     progress_freq: int = _setting(
@@ -126,6 +133,8 @@ class TrainSettings:
             "budget": {unit: amount},
             "eval_freq": self.eval_freq,
             "eval_episodes": self.eval_episodes,
+            # only when set: a run directory of 0.1.0 (no stop rule) resumes as it is
+            **({"stop_when_solved": self.stop_when_solved} if self.stop_when_solved else {}),
         }
 
     def argv(self) -> list[str]:
@@ -197,6 +206,7 @@ class ExperimentSettings:
     eval_freq: int = _like("eval_freq", minimum=1)  # the figures are drawn from the evaluations
     eval_episodes: int = _like("eval_episodes")
     n_envs: int = _like("n_envs")
+    stop_when_solved: int = _like("stop_when_solved")
     hyperparams: dict[str, Any] = _like("hyperparams")
 
 

@@ -9,6 +9,7 @@ call it; nothing here parses a command line or knows its flags: errors name the 
 
 from __future__ import annotations
 
+import csv
 import math
 import sys
 from pathlib import Path
@@ -25,6 +26,8 @@ from sb3_ctd.common.callbacks import (
     EpisodeCheckpointCallback,
     EpisodeProgressBarCallback,
     ProgressLogCallback,
+    StopTrainingOnSolved,
+    solved_streak,
     write_json_atomic,
 )
 from sb3_ctd.registry.envs import make_env
@@ -129,6 +132,7 @@ def train_run(
             out / "eval.csv",
             seed=eval_seed,
             verbose=verbose,
+            callback_after_eval=_stopper(settings),
         )
         return _learn(settings, model, evaluator, done, log, progress_bar, resumed)
 
@@ -182,6 +186,14 @@ def _learn(
         raise
     checkpointer.save()  # a larger budget continues from here
     model.save(out / "model.zip")
+    stopper = evaluator.callback_after_eval
+    solved = isinstance(stopper, StopTrainingOnSolved) and stopper.solved
+    if solved:
+        log.write(
+            f"{out}: solved at {checkpointer.n_episodes} episodes (greedy return >= "
+            f"{stopper.threshold} for {stopper.n_evals} evaluations); stopped",
+            echo=False,
+        )
     result = TrainResult(
         out,
         type(model).__name__,
@@ -191,8 +203,21 @@ def _learn(
         True,
     )
     state = {"episodes": result.episodes, "timesteps": result.timesteps, "wall_time_s": result.wall_time_s}
-    write_json_atomic(out / "state.json", {**state, "finished": True})
+    write_json_atomic(out / "state.json", {**state, "finished": True, "solved": solved})
     return result
+
+
+def _stopper(settings: TrainSettings) -> StopTrainingOnSolved | None:
+    """The run's stop rule (``stop_when_solved``), its streak carried on from the evaluations
+    already in ``eval.csv`` (a resumed run's, cut to its checkpoint)."""
+    if not settings.stop_when_solved:
+        return None
+    path = settings.out / "eval.csv"
+    returns: list[float] = []
+    if path.exists():
+        with path.open() as file:
+            returns = [float(row["mean_return"]) for row in csv.DictReader(file)]
+    return StopTrainingOnSolved(settings.stop_when_solved, streak=solved_streak(returns))
 
 
 def _save_after_failure(

@@ -66,6 +66,41 @@ def test_the_evaluations_use_the_runs_own_eval_seed(tmp_path: Path, monkeypatch,
     assert seeds == [derive_seed(0, 1), derive_seed(1, 1)]  # not the goals of another seed's training
 
 
+# ---------------------------------------------------------------------------- the stop rule
+def test_a_solved_run_stops_and_stays_finished(tmp_path: Path, monkeypatch, tiny_settings):
+    monkeypatch.setattr(callbacks, "SOLVED_RETURN", -10.0)  # every evaluation holds it
+    out = tmp_path / "run"
+    result = train_run(tiny_settings(out, episodes=60, eval_freq=4, stop_when_solved=2), echo=False)
+    rows = (out / "eval.csv").read_text().splitlines()[1:]
+    assert result.trained and len(rows) == 2 and 8 <= result.episodes < 60
+    state = json.loads((out / "state.json").read_text())
+    assert state["solved"] and json.loads((out / "config.json").read_text())["run"]["stop_when_solved"] == 2
+    assert "solved at" in (out / "progress.log").read_text()
+    again = train_run(tiny_settings(out, episodes=60, eval_freq=4, stop_when_solved=2), echo=False)
+    assert not again.trained and again.episodes == result.episodes  # finished: not trained again
+
+
+def test_an_unsolved_run_trains_to_its_budget(tmp_path: Path, monkeypatch, tiny_settings):
+    monkeypatch.setattr(callbacks, "SOLVED_RETURN", 10.0)  # no evaluation holds it
+    out = tmp_path / "run"
+    result = train_run(tiny_settings(out, episodes=12, eval_freq=4, stop_when_solved=1), echo=False)
+    assert result.episodes >= 12 and not json.loads((out / "state.json").read_text())["solved"]
+
+
+def test_the_solved_streak_counts_the_last_evaluations_in_a_row():
+    assert callbacks.solved_streak([1.0, 0.2, 0.96, 1.0]) == 2
+    assert callbacks.solved_streak([0.96, float("nan")]) == 0
+    assert callbacks.solved_streak([]) == 0
+    with pytest.raises(ValueError, match="n_evals"):
+        callbacks.StopTrainingOnSolved(0)
+
+
+def test_a_run_without_the_stop_rule_records_none(tmp_path: Path, tiny_settings):
+    """0.1.0's run directories have no stop rule in their config: runs without one match them."""
+    assert "stop_when_solved" not in tiny_settings(tmp_path).run()
+    assert tiny_settings(tmp_path, stop_when_solved=3).run()["stop_when_solved"] == 3
+
+
 # ---------------------------------------------------------------------------- crash safety
 def test_a_crash_saves_a_checkpoint_before_it_propagates(tmp_path: Path, monkeypatch, tiny_settings):
     evaluate_once = callbacks.CTDEvalCallback._on_episodes

@@ -143,6 +143,56 @@ class CTDEvalCallback(EpisodeCallback):
         return True if self.callback_after_eval is None else self.callback_after_eval.on_step()
 
 
+#: The greedy task return a run must hold to count as solved (:class:`StopTrainingOnSolved`).
+SOLVED_RETURN = 0.95
+
+
+class StopTrainingOnSolved(BaseCallback):
+    """Stops training once the greedy task return of the parent :class:`CTDEvalCallback` has held
+    ``>= threshold`` for ``n_evals`` evaluations in a row: for ``callback_after_eval``, like SB3's
+    ``StopTrainingOnRewardThreshold``, but a single lucky evaluation does not stop a run.
+
+    :param n_evals: consecutive evaluations at or above ``threshold`` (>= 1).
+    :param threshold: the return to hold (default: :data:`SOLVED_RETURN`).
+    :param streak: evaluations already held before training starts (a resumed run's, from its
+        ``eval.csv``: :func:`solved_streak`).
+    """
+
+    parent: CTDEvalCallback
+
+    def __init__(
+        self, n_evals: int, threshold: float | None = None, streak: int = 0, verbose: int = 0
+    ):
+        super().__init__(verbose)
+        if n_evals < 1:
+            raise ValueError(f"n_evals must be >= 1, got {n_evals}")
+        self.n_evals, self.streak = n_evals, streak
+        self.threshold = SOLVED_RETURN if threshold is None else threshold
+
+    @property
+    def solved(self) -> bool:
+        return self.streak >= self.n_evals
+
+    def _on_step(self) -> bool:
+        held = self.parent.last_mean_reward >= self.threshold
+        self.streak = self.streak + 1 if held else 0
+        if self.solved and self.verbose >= 1:
+            print(f"Stopping training: the greedy return held >= {self.threshold} for {self.n_evals} evaluations")
+        return not self.solved
+
+
+def solved_streak(returns: list[float], threshold: float | None = None) -> int:
+    """How many of the last ``returns`` in a row are ``>= threshold`` (default:
+    :data:`SOLVED_RETURN`)."""
+    threshold = SOLVED_RETURN if threshold is None else threshold
+    streak = 0
+    for value in reversed(returns):
+        if not value >= threshold:
+            break
+        streak += 1
+    return streak
+
+
 #: SB3's stdout logger cuts keys (less their ``tag/``, plus a 3-space indent) to this many
 #: characters and fails on two keys that become equal.
 LOGGER_KEY_LENGTH = 36
