@@ -164,6 +164,13 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from sb3_ctd.experiments import reproduce
+
+    reproduce.main(args.experiment_args)
+    return 0
+
+
 # ---------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -239,6 +246,13 @@ def build_parser() -> argparse.ArgumentParser:
         # the experiment parses its own options (--out, ...): they pass through untouched
         figures.add_parser(name, help=help_text, add_help=False)
     experiment.set_defaults(handler=_experiment)
+
+    reproduce = commands.add_parser(
+        "reproduce",
+        help="every experiment of the paper and a report beside the paper's numbers",
+        add_help=False,  # it parses its own options (sb3-ctd reproduce --help)
+    )
+    reproduce.set_defaults(handler=_reproduce)
     return parser
 
 
@@ -247,7 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
-    if args.command == "experiment":
+    if args.command in ("experiment", "reproduce"):
         args.experiment_args = extra
     elif extra:
         parser.error(f"unrecognized arguments: {' '.join(extra)}")

@@ -188,7 +188,7 @@ def _learn(
     model.save(out / "model.zip")
     stopper = evaluator.callback_after_eval
     solved = isinstance(stopper, StopTrainingOnSolved) and stopper.solved
-    if solved:
+    if isinstance(stopper, StopTrainingOnSolved) and solved:
         log.write(
             f"{out}: solved at {checkpointer.n_episodes} episodes (greedy return >= "
             f"{stopper.threshold} for {stopper.n_evals} evaluations); stopped",

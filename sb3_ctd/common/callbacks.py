@@ -177,7 +177,7 @@ class StopTrainingOnSolved(BaseCallback):
         held = self.parent.last_mean_reward >= self.threshold
         self.streak = self.streak + 1 if held else 0
         if self.solved and self.verbose >= 1:
-            print(f"Stopping training: the greedy return held >= {self.threshold} for {self.n_evals} evaluations")
+            print(f"Stopping: the greedy return held >= {self.threshold} for {self.n_evals} evaluations")
         return not self.solved
 
 

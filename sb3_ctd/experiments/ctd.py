@@ -63,9 +63,7 @@ def metric(row: dict[str, float], name: str) -> float:
 def jobs_for(args: argparse.Namespace, algos: Sequence[str], env_id: str = ENV_ID) -> list[TrainJob]:
     """The runs of ``algos`` (registry names or labels, any case) over ``--seeds``, budgeted by the
     ctd preset (``policy-at-booth`` shares these runs)."""
-    if args.quick:
-        apply_quick(args, PRESET)
-        args.baseline_episodes = min(args.baseline_episodes or args.episodes, args.episodes)
+    apply_quick(args, PRESET)
     try:
         names = list(dict.fromkeys(registry.canonical_name(algo) for algo in algos))
     except ValueError as error:

@@ -18,6 +18,8 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sb3_ctd.common.callbacks import SOLVED_RETURN
+from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.common.save_util import read_saved_data
 from sb3_ctd.experiments import plotting, presets
 from sb3_ctd.experiments.runner import (
@@ -32,7 +34,10 @@ from sb3_ctd.experiments.runner import (
 )
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.registry import algorithms as registry
+from sb3_ctd.registry.envs import make_env
+from sb3_ctd.registry.loader import load_model
 from sb3_ctd.settings import FIELD, SettingsError
+from sb3_ctd.training import MAX_EVAL_ENVS
 
 #: The presets (``presets/ctu.toml``, ``presets/ctu_ablation.toml``): rosters, budgets, env.
 PRESET = presets.load("ctu")
@@ -49,6 +54,10 @@ METRICS = {
 RANDOM_GUESS = 0.25
 #: A seed has solved the maze from the first evaluation of this many in a row at >= SOLVED.
 SOLVED, SOLVED_RUN = 0.9, 5
+#: Every final model is also played greedily on this many test episodes (a fixed seed, not the
+#: evaluations'): a 20-episode evaluation of a receiver that always takes one exit reads anywhere
+#: in 0.1-0.4 by its goals alone; 200 episodes read 0.25 +- 0.05.
+TEST_EPISODES, TEST_SEED = 200, 10_000
 
 
 def channel_given_config() -> PBMazeConfig:
@@ -89,9 +98,17 @@ def solved_from(episodes: Sequence[float], returns: Sequence[float]) -> float | 
     return None
 
 
+def test_return(job: TrainJob) -> float:
+    """The greedy task return of the run's final model over :data:`TEST_EPISODES` test episodes."""
+    model = load_model(job.out / "model.zip")
+    env = make_env(job.env_id, MAX_EVAL_ENVS, TEST_SEED, job.env_kwargs)
+    return float(evaluate(model, env, TEST_EPISODES, deterministic=True, seed=TEST_SEED)["mean_return"])
+
+
 def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
-    """Per label and seed: the final and best greedy returns, the running return, the switch, and
-    the episode from which the seed holds a solved maze."""
+    """Per label and seed: the final and best greedy returns, the greedy return on
+    :data:`TEST_EPISODES` test episodes, the running return, the switch, and the episode from which
+    the seed holds a solved maze."""
     summary: dict[str, dict] = {}
     for label in dict.fromkeys(job.label for job in jobs):
         seeds: dict[int, dict[str, Any]] = {}
@@ -104,6 +121,7 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
             seeds[job.seed] = {
                 "episodes": rows[-1]["episodes"],
                 "final_greedy_return": rows[-1]["mean_return"],
+                "test_greedy_return": test_return(job),
                 "last_10pc_greedy_return": float(np.mean([r["mean_return"] for r in tail])),
                 "last_10pc_running_return": float(np.nanmean([r["train_return_mean"] for r in tail])),
                 "last_10pc_delivery_fraction": float(np.mean([r["delivery_fraction"] for r in tail])),
@@ -112,10 +130,12 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
                 "switch_episode": switch_episode(job),
             }
         finals = [s["final_greedy_return"] for s in seeds.values()]
+        tests = [s["test_greedy_return"] for s in seeds.values()]
         summary[label] = {
             "seeds": seeds,
             "final_greedy_return_mean": float(np.mean(finals)) if finals else None,
-            "seeds_at_or_above_0.95": sum(1 for f in finals if f >= 0.95),
+            "test_greedy_return_mean": float(np.mean(tests)) if tests else None,
+            "seeds_at_or_above_0.95": sum(1 for t in tests if t >= SOLVED_RETURN),
         }
     return summary
 

@@ -216,7 +216,10 @@ class _Status:
                 index = pending.pop(handle)
                 results[index] = result(handle)
                 job, elapsed = self.jobs[index], format_duration(time.perf_counter() - self.start)
-                self.say(f"[{len(results)}/{len(self.jobs)}] {job.label} seed {job.seed} done ({elapsed})")
+                left = len(self.jobs) - len(results)
+                ahead = f"; {left} left, ETA {self.eta()}" if left else ""
+                count = f"[{len(results)}/{len(self.jobs)}]"
+                self.say(f"{count} {job.label} seed {job.seed} done ({elapsed}){ahead}")
             if not finished:
                 self.say(
                     f"[{len(results)}/{len(self.jobs)} done] {100 * self.fraction():.0f}% of the episodes, "
@@ -256,6 +259,8 @@ def apply_quick(args: argparse.Namespace, preset: Preset) -> None:
         args.seeds = min(args.seeds, quick.seeds)
         args.eval_freq = max(1, min(args.eval_freq, args.episodes // quick.evaluations))
         args.eval_episodes = min(args.eval_episodes, quick.eval_episodes)
+        if getattr(args, "baseline_episodes", None) is not None:  # no run is longer than the budget
+            args.baseline_episodes = min(args.baseline_episodes, args.episodes)
 
 
 def shared_settings(args: argparse.Namespace) -> dict[str, Any]:
