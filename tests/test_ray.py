@@ -3,6 +3,7 @@ rerun that skips the finished ones."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -47,3 +48,13 @@ def test_ray_trains_what_the_local_backend_trains_and_skips_finished_runs(
     again = run_jobs(jobs(tmp_path / "ray", seeds=(0, 1, 2)), ray_address="local")
     assert [r.trained for r in again] == [False, False, True]  # only the new seed trains
     assert model.stat().st_mtime_ns == before
+
+
+def test_reproduce_runs_its_trials_on_ray(tmp_path: Path, local_ray):
+    from sb3_ctd.experiments import reproduce
+
+    report = reproduce.main(["--quick", "--only", "ctu-ablation", "--ray", "local", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "reproduce.json").read_text())
+    assert record["experiments"]["ctu-ablation"]["argv"][-2:] == ["--ray", "local"]
+    assert all((tmp_path / "ctu" / name / "seed_0" / "model.zip").exists() for name in ("ctdul", "obl_dial"))
+    assert "## CTDUL's ablations" in report.read_text()
