@@ -240,7 +240,10 @@ def _solved(entry: Mapping[str, Any]) -> str:
 def _guessing(label: str, entry: Mapping[str, Any], figure: str, paper: str) -> Claim:
     tests = _tests(entry)
     solved = sum(1 for t in tests if t >= SOLVED_RETURN)
+    sampled = [s["test_sampled_return"] for s in entry["seeds"].values() if "test_sampled_return" in s]
     ours = f"test return {_seeds(tests)}; solved {solved}/{len(tests)}"
+    if sampled:  # its own behaviour: for a stochastic actor, greedy play is not what it does
+        ours += f"; with sampled actions {_seeds(sampled)}"
     ok = float(np.mean(tests)) <= GUESS_AT_MOST and solved == 0
     why = f"{solved}/{len(tests)} seeds solve; solved from {_solved(entry)} episodes" if solved else ""
     return Claim(

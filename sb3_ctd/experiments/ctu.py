@@ -98,15 +98,22 @@ def solved_from(episodes: Sequence[float], returns: Sequence[float]) -> float | 
     return None
 
 
-def test_return(job: TrainJob) -> float:
-    """The greedy task return of the run's final model over :data:`TEST_EPISODES` test episodes."""
+def test_returns(job: TrainJob) -> tuple[float, float]:
+    """The task return of the run's final model over :data:`TEST_EPISODES` test episodes, greedy
+    and with its actions sampled (a policy-gradient actor's greedy play is not its behaviour:
+    MAA2C's receiver spreads its exit between two actions, and its single most likely action is a
+    move that never exits)."""
     model = load_model(job.out / "model.zip")
     env = make_env(job.env_id, MAX_EVAL_ENVS, TEST_SEED, job.env_kwargs)
-    return float(evaluate(model, env, TEST_EPISODES, deterministic=True, seed=TEST_SEED)["mean_return"])
+    greedy, sampled = (
+        float(evaluate(model, env, TEST_EPISODES, deterministic=d, seed=TEST_SEED)["mean_return"])
+        for d in (True, False)
+    )
+    return greedy, sampled
 
 
 def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
-    """Per label and seed: the final and best greedy returns, the greedy return on
+    """Per label and seed: the final and best greedy returns, the greedy and sampled returns on
     :data:`TEST_EPISODES` test episodes, the running return, the switch, and the episode from which
     the seed holds a solved maze."""
     summary: dict[str, dict] = {}
@@ -117,11 +124,13 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
             if not rows:
                 continue
             returns = [r["mean_return"] for r in rows]
+            greedy, sampled = test_returns(job)
             tail = rows[-max(1, len(rows) // 10) :]
             seeds[job.seed] = {
                 "episodes": rows[-1]["episodes"],
                 "final_greedy_return": rows[-1]["mean_return"],
-                "test_greedy_return": test_return(job),
+                "test_greedy_return": greedy,
+                "test_sampled_return": sampled,
                 "last_10pc_greedy_return": float(np.mean([r["mean_return"] for r in tail])),
                 "last_10pc_running_return": float(np.nanmean([r["train_return_mean"] for r in tail])),
                 "last_10pc_delivery_fraction": float(np.mean([r["delivery_fraction"] for r in tail])),
