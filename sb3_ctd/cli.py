@@ -51,6 +51,7 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "booths": ("sb3_ctd.experiments.booths", "MPBMaze: steps on each booth for task reward, IR and MI"),
     "ctu": ("sb3_ctd.experiments.ctu", "cheap talk utilization on SPBMaze: task return (paper figure)"),
     "ctu-ablation": ("sb3_ctd.experiments.ctu_ablation", "CTDUL's ablations on SPBMaze (paper figure)"),
+    "layouts": ("sb3_ctd.experiments.layouts", "CTDUL on a family of mazes (dev or test split)"),
 }
 #: The exit status of a command stopped by Ctrl-C (128 + SIGINT), as shells report it.
 EXIT_INTERRUPTED = 130

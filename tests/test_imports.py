@@ -68,6 +68,10 @@ def test_the_maze_modules_import_one_way_and_nothing_else_of_the_package():
     assert maze["sb3_ctd.maze.core"] <= {"sb3_ctd.maze.config"} | helpers
     for leaf in ("sb3_ctd.maze.mi", "sb3_ctd.maze.belief"):
         assert maze[leaf] <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core"} | helpers
+    assert (
+        maze["sb3_ctd.maze.layouts"]
+        <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core", "sb3_ctd.maze.mi"} | helpers
+    )
     assert all(dep.startswith("sb3_ctd.maze") for deps in maze.values() for dep in deps)
 
 

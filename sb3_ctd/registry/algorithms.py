@@ -29,7 +29,7 @@ from sb3_ctd.si import SI
 
 #: The experiments' rosters an entry can name (``sb3_ctd/experiments/presets/*.toml`` say which
 #: is which): ``channel_given`` is the staged check of ``ctu --channel-given``.
-ROSTERS = ("ctd", "policy_at_booth", "ctu", "ctu_ablation", "channel_given")
+ROSTERS = ("ctd", "policy_at_booth", "ctu", "ctu_ablation", "channel_given", "layouts")
 
 
 @dataclass(frozen=True)
@@ -133,7 +133,7 @@ register_algorithm(
         "IQL",
         description="independent recurrent Q-learning",
         colour="#1f77b4",
-        experiments=(*_BASELINE, "channel_given"),
+        experiments=(*_BASELINE, "channel_given", "layouts"),
     ),
 )
 register_algorithm(
@@ -229,7 +229,7 @@ register_algorithm(
         "CTDUL",
         description="cheap talk discovery and utilization (CTDL, then IQL + DIAL)",
         colour="#000000",
-        experiments=("ctu", "ctu_ablation"),
+        experiments=("ctu", "ctu_ablation", "layouts"),
     ),
 )
 register_algorithm(

@@ -1,0 +1,185 @@
+"""``sb3-ctd experiment layouts``: CTDUL with its class defaults on a family of mazes.
+
+Every layout of a split of the package's family (:func:`sb3_ctd.envs.layouts`: ``dev`` to choose
+defaults on, ``test`` to report on), CTDUL and IQL (the reference without cheap talk discovery;
+``--algos`` adds others, e.g. the no-MI ablation ``obl_dial`` or IQL + DIAL ``dial``), the same
+budget and stop rule for every run. Writes the family's figure, a figure of the test returns, and
+per layout and seed: the discovery episode, CTDUL's switch, the solved-from episode and the greedy
+task return on 200 test episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_ctd.envs import PBMazeEnv
+from sb3_ctd.envs.render import render_rgb_array
+from sb3_ctd.experiments import plotting, presets
+from sb3_ctd.experiments.ctu import solved_from, switch_episode, test_returns
+from sb3_ctd.experiments.runner import (
+    TrainJob,
+    add_common_arguments,
+    apply_quick,
+    figure_title,
+    job_hyperparams,
+    run_jobs,
+    shared_settings,
+    write_results,
+)
+from sb3_ctd.maze.config import PBMazeConfig
+from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.layouts import SPLITS, layout_facts, layout_names, layouts
+from sb3_ctd.registry import algorithms as registry
+from sb3_ctd.settings import FIELD, SettingsError
+
+#: The preset (``presets/layouts.toml``).
+PRESET = presets.load("layouts")
+#: A run has discovered the channel at its first evaluation with the channel live this share of
+#: the episode's steps or more.
+LIVE_AT_LEAST = 0.5
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sb3-ctd experiment layouts", description=__doc__.split("\n\n")[0])
+    add_common_arguments(parser, PRESET)
+    parser.add_argument("--split", choices=SPLITS, default=PRESET.options["split"], help="which layouts")
+    parser.add_argument(
+        "--layouts", type=int, default=None, help="the first N layouts of the split (default: all)"
+    )
+    parser.add_argument(
+        "--algos",
+        nargs="+",
+        default=PRESET.algorithms(),
+        help="algorithms, by name or label (default: CTDUL, IQL)",
+    )
+    return parser
+
+
+def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
+    """One run per layout, algorithm and seed, in ``OUT/SPLIT/LAYOUT/ALGO/seed_S``."""
+    apply_quick(args, PRESET)
+    try:
+        names = list(dict.fromkeys(registry.canonical_name(a) for a in args.algos))
+        configs = dict(zip(layout_names(args.split, args.layouts), layouts(args.split, args.layouts)))
+    except ValueError as error:
+        raise SettingsError(f"{FIELD}: {error}", "layouts" if "n must" in str(error) else "algos") from error
+    return [
+        TrainJob(
+            label=f"{registry.label(name)}@{layout}",
+            algo=name,
+            env_id=PRESET.env_id,
+            seed=seed,
+            episodes=args.episodes,
+            out=args.out / args.split / layout / name / f"seed_{seed}",
+            env_kwargs={"config": config.to_dict()},
+            hyperparams=job_hyperparams(args),
+            **shared_settings(args),
+        )
+        for layout, config in configs.items()
+        for name in names
+        for seed in range(args.seeds)
+    ]
+
+
+def discovery_episode(rows: Sequence[dict[str, float]]) -> float | None:
+    """The first evaluation's episode with the channel live :data:`LIVE_AT_LEAST` of the steps."""
+    return next((r["episodes"] for r in rows if r.get("channel_live_fraction", 0.0) >= LIVE_AT_LEAST), None)
+
+
+def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
+    """Per run label (``ALGO@LAYOUT``) and seed: discovery, switch, solved-from, test returns."""
+    summary: dict[str, dict[str, Any]] = {}
+    for job in jobs:
+        rows = job.eval_rows()
+        greedy, sampled = test_returns(job)
+        summary.setdefault(job.label, {})[str(job.seed)] = {
+            "episodes": rows[-1]["episodes"] if rows else 0,
+            "discovery_episode": discovery_episode(rows),
+            "switch_episode": switch_episode(job),
+            "solved_from_episode": solved_from(
+                [r["episodes"] for r in rows], [r["mean_return"] for r in rows]
+            ),
+            "test_greedy_return": greedy,
+            "test_sampled_return": sampled,
+        }
+    return summary
+
+
+def plot_family(configs: dict[str, PBMazeConfig], path: Path, title: str, columns: int = 4) -> Path:
+    """One picture per layout (both rooms at reset, goal up), named with its booths and steps."""
+    rows = -(-len(configs) // columns)
+    fig, axes = plotting.figure(rows, columns, (3.4, 1.5))
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (name, config) in zip(axes.ravel(), configs.items()):
+        env = PBMazeEnv(config)
+        env.reset(seed=0)
+        ax.imshow(render_rgb_array(env.maze, env.maze_state, cell_px=12))
+        facts = layout_facts(config)
+        booths = ", ".join(
+            f"{b.name}" + (f" n{b.noise:g}" if b.noise else "") + (f" c{b.cost:g}" if b.cost else "")
+            for b in config.booths
+        )
+        ax.set_title(
+            f"{name}: {booths}\nnearest booth {min(facts.sender_steps.values())} steps, "
+            f"fastest {facts.fastest}",
+            fontsize=7,
+        )
+    fig.suptitle(title)
+    return plotting.save(fig, path)
+
+
+def plot_returns(summary: dict[str, dict[str, Any]], layouts_: Sequence[str], path: Path, title: str) -> Path:
+    """The test return per layout: one bar per algorithm (mean over seeds), each seed a dot."""
+    labels = list(dict.fromkeys(label.split("@")[0] for label in summary))
+    fig, axes = plotting.figure(1, 1, (max(6.0, 0.9 * len(layouts_)), 3.6))
+    ax = axes[0][0]
+    width = 0.8 / len(labels)
+    for i, label in enumerate(labels):
+        for j, layout in enumerate(layouts_):
+            values = [s["test_greedy_return"] for s in summary.get(f"{label}@{layout}", {}).values()]
+            if not values:
+                continue
+            x = j + (i - (len(labels) - 1) / 2) * width
+            colour = plotting.COLOURS.get(label, "grey")
+            ax.bar(x, np.mean(values), width, color=colour, alpha=0.6, label=label if j == 0 else None)
+            ax.scatter([x] * len(values), values, color=colour, s=8, zorder=3)
+    ax.axhline(0.25, color="grey", ls=":", lw=1, label="random guess")
+    ax.set_xticks(range(len(layouts_)), layouts_, rotation=30, fontsize=7)
+    ax.set_ylabel("greedy task return, 200 test episodes")
+    ax.set_ylim(-0.55, 1.05)
+    ax.legend(fontsize=7)
+    fig.suptitle(title)
+    return plotting.save(fig, path)
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    args = build_parser().parse_args(argv)
+    start = time.perf_counter()
+    jobs = jobs_for(args)
+    names = layout_names(args.split, args.layouts)
+    configs = dict(zip(names, layouts(args.split, args.layouts)))
+    family = plot_family(configs, args.out / f"layouts_{args.split}.png", f"The {args.split} layouts")
+    run_jobs(jobs, args.workers, args.ray)
+    summary = summarize(jobs)
+    title = figure_title(args, f"Layouts ({args.split}): greedy test return, {args.seeds} seed(s) each")
+    figure = plot_returns(summary, names, args.out / f"layouts_{args.split}_returns.png", title)
+    optimal = {n: Maze.from_config(c).optimal_steps_to_booth for n, c in configs.items()}
+    data = {
+        "split": args.split,
+        "layouts": {n: c.to_dict() for n, c in configs.items()},
+        "optimal_steps_to_booth": optimal,
+        "family_figure": str(family),
+        "summary": summary,
+    }
+    return write_results(args, argv, start, f"layouts_{args.split}", figure, data)
+
+
+if __name__ == "__main__":
+    main()

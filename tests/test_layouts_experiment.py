@@ -1,0 +1,37 @@
+"""``sb3-ctd experiment layouts`` on tiny budgets: its runs, its table and its figures."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sb3_ctd.experiments import layouts
+from sb3_ctd.settings import SettingsError
+
+TINY = ["--quick", "--seeds", "1", "--episodes", "4", "--eval-freq", "2", "--eval-episodes", "2"]
+
+
+def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(tmp_path):
+    layouts.main([*TINY, "--layouts", "2", "--n-envs", "2", "--workers", "1", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "layouts_dev.json").read_text())
+    assert set(data["summary"]) == {"CTDUL@mirrored", "CTDUL@far-booth", "IQL@mirrored", "IQL@far-booth"}
+    seed = data["summary"]["CTDUL@far-booth"]["0"]
+    assert set(seed) == {
+        "episodes",
+        "discovery_episode",
+        "switch_episode",
+        "solved_from_episode",
+        "test_greedy_return",
+        "test_sampled_return",
+    }
+    assert -0.5 <= seed["test_greedy_return"] <= 1.0 and seed["episodes"] >= 4
+    assert data["optimal_steps_to_booth"] == {"mirrored": 3, "far-booth": 6}
+    assert (tmp_path / "layouts_dev.png").exists() and (tmp_path / "layouts_dev_returns.png").exists()
+    run = tmp_path / "dev" / "far-booth" / "ctdul" / "seed_0" / "config.json"
+    assert json.loads(run.read_text())["run"]["env_kwargs"]["config"]["booths"][0]["position"] == [6, 0]
+
+
+def test_a_bad_layout_count_names_the_option(tmp_path):
+    with pytest.raises(SettingsError, match="n must be in"):
+        layouts.main([*TINY, "--layouts", "99", "--out", str(tmp_path)])
