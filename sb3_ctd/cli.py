@@ -51,6 +51,10 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "booths": ("sb3_ctd.experiments.booths", "MPBMaze: steps on each booth for task reward, IR and MI"),
     "ctu": ("sb3_ctd.experiments.ctu", "cheap talk utilization on SPBMaze: task return (paper figure)"),
     "ctu-ablation": ("sb3_ctd.experiments.ctu_ablation", "CTDUL's ablations on SPBMaze (paper figure)"),
+    "ctu-additions": (
+        "sb3_ctd.experiments.ctu_additions",
+        "CTDUL without each of the package's additions (not in the paper)",
+    ),
     "layouts": ("sb3_ctd.experiments.layouts", "CTDUL on a family of mazes (dev or test split)"),
 }
 #: The exit status of a command stopped by Ctrl-C (128 + SIGINT), as shells report it.

@@ -170,3 +170,11 @@ def test_booth_claims_need_the_expected_booth_in_every_seed():
     assert [r.outcome for r in rows] == [claims.REPRODUCED, claims.DIFFERS, claims.REPRODUCED]
     data["summary"]["task@0.5"] = entry([None, None], costly=5.0)
     assert claims.booths_claims(data)[-1].outcome == claims.DIFFERS  # someone used the costly booth
+
+
+def test_additions_are_reported_with_the_seeds_each_removal_loses():
+    rows = claims.additions_claims(
+        _ctu({"CTDUL": [1.0, 1.0], "CTDUL-bonus": [0.1, 1.0], "CTDUL (paper)": [0.1, 0.1]})
+    )
+    assert [r.outcome for r in rows] == ["reported", "reported"]
+    assert "1 seed(s) lost" in rows[0].verdict and "2 seed(s) lost" in rows[1].verdict

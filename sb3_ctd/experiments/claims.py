@@ -311,6 +311,39 @@ def _dip(label: str, entry: Mapping[str, Any], figure: str, paper: str, full: fl
     )
 
 
+#: What each of the package's additions to the paper's CTDUL is, by the label of CTDUL without it.
+ADDITIONS = {
+    "CTDUL-bonus": "the delivery bonus after the switch",
+    "CTDUL-held": "held exploration (each exploratory action kept for Zeta(2) steps)",
+    "CTDUL-auto": "the automatic switch (the paper's: a fixed episode)",
+    "CTDUL (paper)": "all three: the paper's Algorithm 1 as written",
+}
+
+
+def additions_claims(data: Mapping[str, Any], lead: str = "CTDUL") -> list[Claim]:
+    """CTDUL without each of the package's additions (``ctu_additions.json``): not in the paper,
+    reported with the seeds each removal loses."""
+    figure, summary = "Not in the paper: what CTDUL's additions carry", data["summary"]
+    full = sum(1 for t in _tests(summary[lead]) if t >= SOLVED_RETURN)
+    rows = []
+    for label, entry in summary.items():
+        if label not in ADDITIONS:
+            continue
+        tests = _tests(entry)
+        solved = sum(1 for t in tests if t >= SOLVED_RETURN)
+        rows.append(
+            Claim(
+                figure,
+                f"{label}: CTDUL without {ADDITIONS[label]}",
+                "not measured (the paper's CTDUL has none of the additions)",
+                f"test return {_seeds(tests)}; solved {solved}/{len(tests)} (CTDUL {full}); "
+                f"solved from {_solved(entry)} episodes",
+                f"reported ({full - solved} seed(s) lost without it)",
+            )
+        )
+    return rows
+
+
 #: The claims of each experiment, by the experiment's name.
 CLAIMS: dict[str, Callable[[Mapping[str, Any]], list[Claim]]] = {
     "heatmap": heatmap_claims,
@@ -319,4 +352,5 @@ CLAIMS: dict[str, Callable[[Mapping[str, Any]], list[Claim]]] = {
     "booths": booths_claims,
     "ctu": ctu_claims,
     "ctu-ablation": ablation_claims,
+    "ctu-additions": additions_claims,
 }

@@ -2,7 +2,8 @@
 
 The paper's CTU figure: the task return against training episodes for CTDUL and the baselines
 (random guessing is 0.25), greedy and running, with CTDUL's switch from discovery to utilization
-marked; the ablation figure removes one part of CTDUL at a time. ``--channel-given`` runs the
+marked; the ablation figure removes one part of CTDUL at a time, and ``ctu-additions`` (not in the
+paper) one of the package's additions to the paper's CTDUL at a time. ``--channel-given`` runs the
 staged check instead: both agents start on their booths, and IQL + DIAL is compared with IQL.
 """
 
@@ -42,6 +43,7 @@ from sb3_ctd.training import MAX_EVAL_ENVS
 #: The presets (``presets/ctu.toml``, ``presets/ctu_ablation.toml``): rosters, budgets, env.
 PRESET = presets.load("ctu")
 ABLATION_PRESET = presets.load("ctu_ablation")
+ADDITIONS_PRESET = presets.load("ctu_additions")
 #: ``--channel-given`` (either figure): its roster, budgets and env (``ctu.toml``'s table).
 GIVEN_PRESET = presets.from_dict("channel_given", PRESET.options["channel_given"])
 ENV_ID = PRESET.env_id
@@ -243,6 +245,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 def main_ablation(argv: Sequence[str] | None = None) -> dict:
     return run(argv, "ctu_ablation", ABLATION_PRESET)
+
+
+def main_additions(argv: Sequence[str] | None = None) -> dict:
+    return run(argv, "ctu_additions", ADDITIONS_PRESET)
 
 
 if __name__ == "__main__":

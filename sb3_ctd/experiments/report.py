@@ -23,10 +23,11 @@ SECTIONS: dict[str, tuple[str, tuple[str, ...]]] = {
     "booths": ("Booths on MPBMaze: MI as a measure of channel capacity", ("booths.png", "booth_curves.png")),
     "ctu": ("Cheap talk utilization on SPBMaze", ("ctu.png",)),
     "ctu-ablation": ("CTDUL's ablations", ("ctu_ablation.png",)),
+    "ctu-additions": ("CTDUL without each of the package's additions", ("ctu_additions.png",)),
 }
 STOP_RULE = (
     "`--budget fast`: every method of a figure trains for the same number of episodes; the CTU runs "
-    "(both figures) stop once their greedy task return has held >= 0.95 for 20 evaluations in a row "
+    "(all three figures) stop once their greedy task return has held >= 0.95 for 20 evaluations in a row "
     "(one evaluation of 20 episodes every 100), the same rule for every method. `--budget paper`: "
     "the paper's episodes, every run to its budget."
 )

@@ -47,6 +47,7 @@ MODULES = {
     "booths": ("sb3_ctd.experiments.booths", "booths.json"),
     "ctu": ("sb3_ctd.experiments.ctu", "ctu.json"),
     "ctu-ablation": ("sb3_ctd.experiments.ctu_ablation", "ctu_ablation.json"),
+    "ctu-additions": ("sb3_ctd.experiments.ctu_additions", "ctu_additions.json"),
 }
 RECORD = "reproduce.json"
 

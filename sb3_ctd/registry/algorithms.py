@@ -29,7 +29,7 @@ from sb3_ctd.si import SI
 
 #: The experiments' rosters an entry can name (``sb3_ctd/experiments/presets/*.toml`` say which
 #: is which): ``channel_given`` is the staged check of ``ctu --channel-given``.
-ROSTERS = ("ctd", "policy_at_booth", "ctu", "ctu_ablation", "channel_given", "layouts")
+ROSTERS = ("ctd", "policy_at_booth", "ctu", "ctu_ablation", "ctu_additions", "channel_given", "layouts")
 
 
 @dataclass(frozen=True)
@@ -229,7 +229,7 @@ register_algorithm(
         "CTDUL",
         description="cheap talk discovery and utilization (CTDL, then IQL + DIAL)",
         colour="#000000",
-        experiments=("ctu", "ctu_ablation", "layouts"),
+        experiments=("ctu", "ctu_ablation", "ctu_additions", "layouts"),
     ),
 )
 register_algorithm(
@@ -263,5 +263,49 @@ register_algorithm(
         description="ablation: IQL + MI, then IQL + DIAL (no OBL)",
         colour="#fdae6b",
         experiments=("ctu_ablation",),
+    ),
+)
+register_algorithm(
+    "ctdul_no_bonus",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL-bonus",
+        kwargs={"delivery_bonus": 0.0},
+        description="ablation: CTDUL without the delivery bonus after the switch",
+        colour="#e7ba52",
+        experiments=("ctu_additions",),
+    ),
+)
+register_algorithm(
+    "ctdul_one_step",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL-held",
+        kwargs={"exploration_repeat": None},
+        description="ablation: CTDUL with one-step epsilon (no held exploration)",
+        colour="#ad494a",
+        experiments=("ctu_additions",),
+    ),
+)
+register_algorithm(
+    "ctdul_fixed_switch",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL-auto",
+        kwargs={"switch": "fixed"},
+        description="ablation: CTDUL switching at n_discovery_episodes (no automatic switch)",
+        colour="#6b6ecf",
+        experiments=("ctu_additions",),
+    ),
+)
+register_algorithm(
+    "ctdul_paper",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL (paper)",
+        kwargs={"delivery_bonus": 0.0, "exploration_repeat": None, "switch": "fixed"},
+        description="ablation: the paper's Algorithm 1 as written (none of the three additions)",
+        colour="#9c9ede",
+        experiments=("ctu_additions",),
     ),
 )
