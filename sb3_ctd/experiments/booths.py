@@ -236,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         curves, booths, args.out / "booth_curves.png", figure_title(args, CURVES_TITLE)
     )
     data = {"booths": booths, "summary": summary, "curves": str(curves_figure)}
-    return write_results(args, argv, start, "booths", figure, data)
+    return write_results(args, argv, start, "booths", figure, data, jobs)
 
 
 if __name__ == "__main__":

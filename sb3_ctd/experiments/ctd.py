@@ -182,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             **{lab: {m: v.tolist() for m, v in d.items()} for lab, d in data.items()},
         },
     }
-    return write_results(args, argv, start, "ctd", figure, results)
+    return write_results(args, argv, start, "ctd", figure, results, jobs)
 
 
 if __name__ == "__main__":

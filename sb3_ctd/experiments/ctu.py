@@ -236,7 +236,7 @@ def run(argv: Sequence[str] | None, name: str, preset: presets.Preset) -> dict:
             **{k: {m: v.tolist() for m, v in d.items()} for k, d in data.items()},
         },
     }
-    return write_results(args, argv, start, name, figure, result)
+    return write_results(args, argv, start, name, figure, result, jobs)
 
 
 def main(argv: Sequence[str] | None = None) -> dict:

@@ -178,7 +178,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "family_figure": str(family),
         "summary": summary,
     }
-    return write_results(args, argv, start, f"layouts_{args.split}", figure, data)
+    return write_results(args, argv, start, f"layouts_{args.split}", figure, data, jobs)
 
 
 if __name__ == "__main__":

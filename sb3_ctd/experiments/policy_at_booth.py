@@ -143,9 +143,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         }
         for label, seeds in per_label.items()
     }
-    return write_results(
-        args, argv, start, "policy_at_booth", figure, {"actions": list(ACTION_NAMES), "summary": summary}
-    )
+    data = {"actions": list(ACTION_NAMES), "summary": summary}
+    return write_results(args, argv, start, "policy_at_booth", figure, data, jobs)
 
 
 if __name__ == "__main__":

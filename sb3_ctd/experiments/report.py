@@ -53,6 +53,17 @@ def budget_of(result: dict[str, Any]) -> str:
     return f"{text} episodes per run"
 
 
+def _trials(result: dict[str, Any]) -> str:
+    """Its trials' training time, whichever command trained them (shared trials included)."""
+    trials = result.get("trial_time")
+    if not trials:
+        return ""
+    return (
+        f"; its {trials['trials']} trials trained {trials['episodes']:,} episodes in "
+        f"{_duration(trials['wall_time_s'])} of run time".replace(",", " ")
+    )
+
+
 def section(out: Path, name: str, entry: dict[str, Any], path: Path) -> tuple[list[str], list[claims.Claim]]:
     """The report's section of experiment ``name`` (results at ``path``), and its claims."""
     title, figures = SECTIONS[name]
@@ -67,7 +78,7 @@ def section(out: Path, name: str, entry: dict[str, Any], path: Path) -> tuple[li
         "",
         f"- seeds: {', '.join(map(str, seeds)) if seeds else 'none (exact)'}; {budget_of(result)}",
         f"- wall time: {_duration(entry.get('wall_time_s', 0.0))} "
-        f"over {entry.get('invocations', 0)} invocation(s)",
+        f"over {entry.get('invocations', 0)} invocation(s) of `reproduce`{_trials(result)}",
         "",
         *(f"![{title}]({folder / figure})" for figure in figures if (path.parent / figure).exists()),
         "",
@@ -92,6 +103,7 @@ def write_report(out: Path, record: dict[str, Any], results: Mapping[str, Path])
         sections += lines
         verdicts += [row.outcome for row in rows]
     walls = [(n, entries.get(n, {}).get("wall_time_s", 0.0)) for n in names]
+    trials = {n: json.loads(results[n].read_text()).get("trial_time", {}) for n in names}
     reproduced, differ = verdicts.count(claims.REPRODUCED), verdicts.count(claims.DIFFERS)
     versions = ", ".join(f"{k} {v}" for k, v in machine.get("versions", {}).items())
     budget = "quick (tiny budgets, one seed)" if settings.get("quick") else settings["budget"]
@@ -99,8 +111,9 @@ def write_report(out: Path, record: dict[str, Any], results: Mapping[str, Path])
         "# The paper, reproduced by sb3-ctd",
         "",
         *([f"**{QUICK_NOTE}.**", ""] if settings.get("quick") else []),
-        "Lo, Sengupta, Vaswani et al., *Cheap Talk Discovery and Utilization in Multi-Agent "
-        "Reinforcement Learning*, ICLR 2023, against this package's measurements.",
+        "Lo, Schroeder de Witt, Sokota, Foerster and Whiteson, *Cheap Talk Discovery and "
+        "Utilization in Multi-Agent Reinforcement Learning*, ICLR 2023, against this package's "
+        "measurements.",
         "",
         f"- command: `sb3-ctd reproduce --budget {settings['budget']} --seeds {settings['seeds']}"
         f"{' --quick' if settings.get('quick') else ''}`; budget: {budget}",
@@ -111,10 +124,17 @@ def write_report(out: Path, record: dict[str, Any], results: Mapping[str, Path])
         f"- verdicts: {reproduced} reproduced, {differ} differ, "
         f"{len(verdicts) - reproduced - differ} reported",
         "",
-        "| experiment | wall time |",
-        "|---|---:|",
-        *(f"| {n} | {_duration(w)} |" for n, w in walls),
-        f"| **all** | **{_duration(sum(w for _, w in walls))}** |",
+        "Wall time: of this reproduction's invocations of each experiment. Run time: its trials'"
+        " training time summed (shared trials included), whichever command trained them.",
+        "",
+        "| experiment | wall time | trials | run time of its trials |",
+        "|---|---:|---:|---:|",
+        *(
+            f"| {n} | {_duration(w)} | {trials[n].get('trials', 0)} | "
+            f"{_duration(trials[n].get('wall_time_s', 0.0))} |"
+            for n, w in walls
+        ),
+        f"| **all** | **{_duration(sum(w for _, w in walls))}** | | |",
         "",
         *sections,
     ]

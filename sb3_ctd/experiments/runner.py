@@ -341,6 +341,19 @@ def experiment_record(
     }
 
 
+def trial_time(jobs: Sequence[TrainJob]) -> dict[str, float]:
+    """The experiment's trials: how many, their training episodes and their training wall time
+    summed (each run's own ``state.json``, whichever command trained it)."""
+    states = [
+        json.loads((job.out / "state.json").read_text()) for job in jobs if (job.out / "state.json").exists()
+    ]
+    return {
+        "trials": len(jobs),
+        "episodes": sum(state["episodes"] for state in states),
+        "wall_time_s": round(sum(state["wall_time_s"] for state in states), 1),
+    }
+
+
 def write_results(
     args: argparse.Namespace,
     argv: Sequence[str] | None,
@@ -348,9 +361,12 @@ def write_results(
     name: str,
     figure: Path,
     data: dict[str, Any],
+    jobs: Sequence[TrainJob] = (),
 ) -> dict[str, Any]:
-    """Write ``OUT/<name>.json`` (the record of the command, then ``data``) beside the figure."""
-    result = {**experiment_record(args, argv, time.perf_counter() - start, name), **data}
+    """Write ``OUT/<name>.json`` (the record of the command, its ``jobs``' :func:`trial_time`,
+    then ``data``) beside the figure."""
+    record = experiment_record(args, argv, time.perf_counter() - start, name)
+    result = {**record, **({"trial_time": trial_time(jobs)} if jobs else {}), **data}
     path = args.out / f"{name}.json"
     write_json(path, result)
     print(f"wrote {figure} and {path}")
