@@ -92,3 +92,13 @@ def test_learner_throughput_measures_a_learner(monkeypatch):
     result = benchmark.measure("IQL", lambda: IQL("MlpLstmPolicy", benchmark.spbmaze(2), seed=0), 1100, 0.5)
     assert result.name == "IQL" and result.steps_per_s > 0
     assert 1 <= result.mean_episode_length <= 20
+
+
+def test_reproduce_time_reads_a_reproduction(tmp_path, monkeypatch, capsys):
+    from sb3_ctd.experiments import reproduce
+
+    reproduce.main(["--quick", "--only", "ctu", "--out", str(tmp_path), "--workers", "1"])
+    monkeypatch.setattr(sys, "argv", ["reproduce_time.py", str(tmp_path)])
+    load("reproduce_time").main()
+    printed = capsys.readouterr().out
+    assert "| ctu |" in printed and "7 distinct trials: 28 episodes" in printed
