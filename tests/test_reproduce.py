@@ -45,7 +45,7 @@ def test_a_rerun_skips_every_complete_experiment(quick_run, capsys):
     out, text = quick_run
     model = out / "ctu" / "ctdul" / "seed_0" / "model.zip"
     before = model.stat().st_mtime_ns
-    reproduce.main(["--quick", "--out", str(out), "--workers", "1"])
+    reproduce.main(["--quick", "--out", str(out)])  # other workers: the same results
     said = capsys.readouterr().out
     assert said.count("skipped") == len(reproduce.ORDER)
     assert model.stat().st_mtime_ns == before
@@ -91,6 +91,11 @@ def test_the_command_line_has_reproduce(capsys):
         cli.main(["reproduce", "--help"])
     assert done.value.code == 0 and "--budget" in capsys.readouterr().out
     assert cli.main(["reproduce", "--only", "nothing"]) == 2  # a user error, not a traceback
+
+
+def test_where_trials_run_is_not_what_they_compute():
+    argv = ["--out", "d", "--workers", "2", "--seeds", "4", "--ray", "auto"]
+    assert reproduce.what_it_computes(argv) == ["--out", "d", "--seeds", "4"]
 
 
 def test_each_budget_gives_every_experiment_its_arguments(tmp_path):

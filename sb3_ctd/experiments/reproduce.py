@@ -75,6 +75,25 @@ def experiment_argv(name: str, args: argparse.Namespace) -> list[str]:
     return argv
 
 
+#: Options of an experiment that choose where its trials run, not what they compute.
+BACKEND_OPTIONS = ("--workers", "--ray")
+
+
+def what_it_computes(argv: Sequence[str]) -> list[str]:
+    """``argv`` less :data:`BACKEND_OPTIONS` and their values: an experiment run with other
+    workers or on Ray has the same results."""
+    out: list[str] = []
+    skip = False
+    for word in argv:
+        if skip:
+            skip = False
+        elif word in BACKEND_OPTIONS:
+            skip = True
+        else:
+            out.append(word)
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sb3-ctd reproduce", description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -181,7 +200,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         argv_e = experiment_argv(name, args)
         entry = record["experiments"].get(name, {})
         left = ", ".join(args.only[i + 1 :]) or "none"
-        if entry.get("finished") and entry.get("argv") == argv_e and results_path(args.out, name).exists():
+        same = what_it_computes(entry.get("argv", [])) == what_it_computes(argv_e)
+        if entry.get("finished") and same and results_path(args.out, name).exists():
             say(f"[{i + 1}/{len(args.only)}] {name}: complete in {directory(args.out, name)}, skipped")
             continue
         say(f"[{i + 1}/{len(args.only)}] {name}: sb3-ctd experiment {name} {' '.join(argv_e)}")
