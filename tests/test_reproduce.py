@@ -76,6 +76,12 @@ def test_an_interrupted_reproduction_resumes_without_redoing_finished_trials(tmp
     assert entry["finished"] and entry["invocations"] == 2
 
 
+def test_the_report_names_what_it_leaves_out(tmp_path):
+    text = reproduce.main(["--quick", "--only", "heatmap", "--out", str(tmp_path)]).read_text()
+    assert "not in this report (not run to the end in this directory): ctd, policy-at-booth" in text
+    assert "## MI heat map" in text and "## Cheap talk discovery" not in text
+
+
 def test_bad_input_is_a_settings_error_naming_the_option(tmp_path):
     with pytest.raises(SettingsError, match="no experiment ctx"):
         reproduce.main(["--only", "ctd,ctx", "--out", str(tmp_path)])

@@ -8,7 +8,7 @@ arguments and wall time) and writes one section per experiment: its figures, its
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -90,9 +90,11 @@ def section(out: Path, name: str, entry: dict[str, Any], path: Path) -> tuple[li
     return lines, rows
 
 
-def write_report(out: Path, record: dict[str, Any], results: Mapping[str, Path]) -> Path:
+def write_report(
+    out: Path, record: dict[str, Any], results: Mapping[str, Path], missing: Sequence[str] = ()
+) -> Path:
     """Write ``out/report.md`` for the experiments of ``results`` (name -> its result file, in
-    the report's order)."""
+    the report's order), naming the ``missing`` ones (not run to the end in ``out``)."""
     settings, machine = record["settings"], record.get("machine", {})
     entries = record["experiments"]
     sections: list[str] = []
@@ -123,6 +125,11 @@ def write_report(out: Path, record: dict[str, Any], results: Mapping[str, Path])
         f"- versions: {versions}",
         f"- verdicts: {reproduced} reproduced, {differ} differ, "
         f"{len(verdicts) - reproduced - differ} reported",
+        *(
+            [f"- not in this report (not run to the end in this directory): {', '.join(missing)}"]
+            if missing
+            else []
+        ),
         "",
         "Wall time: of this reproduction's invocations of each experiment. Run time: its trials'"
         " training time summed (shared trials included), whichever command trained them.",

@@ -209,8 +209,11 @@ def main(argv: Sequence[str] | None = None) -> Path:
         wall = format_duration(record["experiments"][name]["wall_time_s"])
         elapsed = format_duration(time.perf_counter() - start)
         say(f"{name} done ({wall} in all); {elapsed} elapsed; left: {left}")
-    done = {name: results_path(args.out, name) for name in ORDER if results_path(args.out, name).exists()}
-    path = report.write_report(args.out, record, done)
+    finished = {n for n, e in record["experiments"].items() if e.get("finished")}
+    done = {
+        n: results_path(args.out, n) for n in ORDER if n in finished and results_path(args.out, n).exists()
+    }
+    path = report.write_report(args.out, record, done, missing=[n for n in ORDER if n not in done])
     say(f"wrote {path}")
     return path
 
