@@ -18,6 +18,7 @@ from collections.abc import Callable, Collection, Hashable, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor
 from concurrent.futures import wait as wait_futures
 from dataclasses import dataclass
+from itertools import islice
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -173,12 +174,19 @@ def run_jobs(
         return status.collect(
             {i: i for i in range(len(jobs))}, next_job, lambda index: train_run(jobs[index], echo=False)
         )
+    queue = iter(enumerate(jobs))
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(_run_job, job, _entry(job)): i for i, job in enumerate(jobs)}
+
+        def submit(n: int) -> dict[Any, int]:
+            """Up to ``n`` more jobs: one per free worker, so that after Ctrl-C (which reaches
+            the workers too: each running run checkpoints and ends) no queued run starts."""
+            return {pool.submit(_run_job, job, _entry(job)): i for i, job in islice(queue, n)}
+
         return status.collect(
-            futures,
+            submit(workers),
             lambda pending: wait_futures(pending, timeout=STATUS_EVERY, return_when=FIRST_COMPLETED)[0],
             lambda future: future.result(),
+            refill=submit,
         )
 
 
@@ -206,12 +214,16 @@ class _Status:
         handles: dict[Any, int],
         wait_any: Callable[[Collection[Any]], Collection[Any]],
         result: Callable[[Any], TrainResult],
+        refill: Callable[[int], dict[Any, int]] | None = None,
     ) -> list[TrainResult]:
-        """Wait on ``handles`` (a job's future or Ray reference -> its index) until all are done."""
+        """Wait on ``handles`` (a job's future or Ray reference -> its index) until all are done;
+        ``refill(n)`` gives the handles of up to ``n`` more jobs as ``n`` finish."""
         results: dict[int, TrainResult] = {}
         pending = dict(handles)
         while pending:
             finished = wait_any(pending.keys())
+            if refill is not None and finished:
+                pending.update(refill(len(finished)))
             for handle in finished:
                 index = pending.pop(handle)
                 results[index] = result(handle)
