@@ -170,6 +170,9 @@ def test_ctd_discovery_is_the_optimal_steps_with_the_channel_live():
     assert [r.outcome for r in rows] == [claims.REPRODUCED, claims.REPRODUCED]
     late = claims.ctd_claims({"optimal_steps_to_booth": 3, "curves": curves, "summary": summary}, within=200)
     assert late[0].outcome == claims.DIFFERS
+    summary["IQL+IR"] = {"seeds": summary["IQL"]["seeds"], "discovered": {"final": 0}}
+    rows = claims.ctd_claims({"optimal_steps_to_booth": 3, "curves": curves, "summary": summary})
+    assert rows[-1].claim.startswith("IQL+IR discovers") and rows[-1].outcome == claims.DIFFERS
 
 
 def test_booth_claims_need_the_expected_booth_in_every_seed():

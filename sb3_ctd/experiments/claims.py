@@ -107,40 +107,46 @@ def first_discovery(curves: Mapping[str, Any], label: str, optimal: int) -> list
     return out
 
 
-def ctd_claims(data: Mapping[str, Any], lead: str = "CTDL", within: int = 600) -> list[Claim]:
-    """The CTD figure (``ctd.json``): CTDL discovers the booth in the optimal steps, the others never."""
+def ctd_claims(data: Mapping[str, Any], lead: str = "CTDL", within: int | None = None) -> list[Claim]:
+    """The CTD figure (``ctd.json``): CTDL discovers the booth in the optimal steps; the baselines
+    do not, but for the intermediate-reward ones (``+IR``), which discover it without maximising
+    MI (section 6.1).
+
+    :param within: CTDL must discover by this episode (default: the runs' budget).
+    """
     figure, optimal = "Figure 2 (right): cheap talk discovery", data["optimal_steps_to_booth"]
     curves, summary = data["curves"], data["summary"]
+    within = within or int(data.get("episodes") or curves["episodes"][-1])
     found = first_discovery(curves, lead, optimal)
     hit = [f for f in found if f is not None]
     rows = [
         Claim(
             figure,
             f"{lead} discovers the functional booth, in the optimal {optimal} steps",
-            "the optimal steps within about 600 episodes (the figure), 4 seeds",
+            "the optimal steps; the mean curve there at about 6 400 of 12 000 episodes (the figure)",
             "first discovered (episode per seed): "
             + " / ".join("never" if f is None else f"{f:.0f}" for f in found)
             + f" ({len(hit)}/{len(found)} seeds)",
             _verdict(
                 len(hit) == len(found) and max(hit, default=np.inf) <= within,
-                f"every seed by {within} episodes",
+                f"every seed within the {within} episodes",
             ),
         )
     ]
     for label, entry in summary.items():
         if label == lead:
             continue
-        n, quiet = len(entry["seeds"]), entry["discovered"]["final"]
+        n, found_at_end = len(entry["seeds"]), entry["discovered"]["final"]
         live = [s["final"]["channel_live_fraction"] for s in entry["seeds"].values()]
-        rows.append(
-            Claim(
-                figure,
-                f"{label} does not discover the booth",
-                "no baseline discovers it within the episode limit (section 6.1)",
-                f"discovered at the end in {quiet}/{n} seeds; live fraction {_seeds(live)}",
-                _verdict(quiet == 0, "no seed discovered at its last evaluation"),
-            )
-        )
+        ours = f"discovered at the end in {found_at_end}/{n} seeds; live fraction {_seeds(live)}"
+        if label.endswith("+IR"):
+            claim, paper = f"{label} discovers the booth (its reward pays for it)", "discovered (section 6.1)"
+            verdict = _verdict(found_at_end == n, "every seed discovered at its last evaluation")
+        else:
+            claim = f"{label} does not discover the booth"
+            paper = "no baseline discovers it within the episode limit (section 6.1)"
+            verdict = _verdict(found_at_end == 0, "no seed discovered at its last evaluation")
+        rows.append(Claim(figure, claim, paper, ours, verdict))
     return rows
 
 
