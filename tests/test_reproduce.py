@@ -99,6 +99,12 @@ def test_the_command_line_has_reproduce(capsys):
     assert cli.main(["reproduce", "--only", "nothing"]) == 2  # a user error, not a traceback
 
 
+def test_the_plan_gives_every_experiment_a_directory_and_each_budget():
+    assert set(reproduce.ORDER) == set(reproduce.MODULES) == set(reproduce.PRESET["directories"])
+    for budget in reproduce.BUDGETS:
+        assert set(reproduce.PRESET["budgets"][budget]) == set(reproduce.ORDER) - {"heatmap"}
+
+
 def test_where_trials_run_is_not_what_they_compute():
     argv = ["--out", "d", "--workers", "2", "--seeds", "4", "--ray", "auto"]
     assert reproduce.what_it_computes(argv) == ["--out", "d", "--seeds", "4"]

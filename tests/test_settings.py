@@ -143,8 +143,9 @@ def test_the_experiments_share_the_run_settings_and_take_their_presets_defaults(
 
 # ---------------------------------------------------------------------------- presets
 def test_every_preset_file_loads_and_names_registered_algorithms():
+    # reproduce.toml is the plan of `sb3-ctd reproduce`, not an experiment's preset
     assert sorted(p.name for p in files(presets.__name__).iterdir() if p.name.endswith(".toml")) == sorted(
-        f"{name}.toml" for name in presets.NAMES
+        f"{name}.toml" for name in (*presets.NAMES, "reproduce")
     )
     named_rosters = {roster for spec in registry.ALGORITHMS.values() for roster in spec.experiments}
     rosters = set()
