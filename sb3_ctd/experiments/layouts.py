@@ -61,14 +61,21 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def jobs_for(args: argparse.Namespace) -> list[TrainJob]:
-    """One run per layout, algorithm and seed, in ``OUT/SPLIT/LAYOUT/ALGO/seed_S``."""
+def split_layouts(args: argparse.Namespace) -> dict[str, PBMazeConfig]:
+    """The layouts of ``--split`` (the first ``--layouts`` of them), by name."""
+    try:
+        return dict(zip(layout_names(args.split, args.layouts), layouts(args.split, args.layouts)))
+    except ValueError as error:
+        raise SettingsError(f"{FIELD}: {error}", "layouts") from error
+
+
+def jobs_for(args: argparse.Namespace, configs: dict[str, PBMazeConfig]) -> list[TrainJob]:
+    """One run per layout of ``configs``, algorithm and seed, in ``OUT/SPLIT/LAYOUT/ALGO/seed_S``."""
     apply_quick(args, PRESET)
     try:
         names = list(dict.fromkeys(registry.canonical_name(a) for a in args.algos))
-        configs = dict(zip(layout_names(args.split, args.layouts), layouts(args.split, args.layouts)))
     except ValueError as error:
-        raise SettingsError(f"{FIELD}: {error}", "layouts" if "n must" in str(error) else "algos") from error
+        raise SettingsError(f"{FIELD}: {error}", "algos") from error
     return [
         TrainJob(
             label=f"{registry.label(name)}@{layout}",
@@ -162,9 +169,9 @@ def plot_returns(summary: dict[str, dict[str, Any]], layouts_: Sequence[str], pa
 def main(argv: Sequence[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     start = time.perf_counter()
-    jobs = jobs_for(args)
-    names = layout_names(args.split, args.layouts)
-    configs = dict(zip(names, layouts(args.split, args.layouts)))
+    configs = split_layouts(args)
+    names = list(configs)
+    jobs = jobs_for(args, configs)
     family = plot_family(configs, args.out / f"layouts_{args.split}.png", f"The {args.split} layouts")
     run_jobs(jobs, args.workers, args.ray)
     summary = summarize(jobs)

@@ -64,10 +64,12 @@ def _trials(result: dict[str, Any]) -> str:
     )
 
 
-def section(out: Path, name: str, entry: dict[str, Any], path: Path) -> tuple[list[str], list[claims.Claim]]:
-    """The report's section of experiment ``name`` (results at ``path``), and its claims."""
+def section(
+    out: Path, name: str, entry: dict[str, Any], path: Path, result: dict[str, Any]
+) -> tuple[list[str], list[claims.Claim]]:
+    """The report's section of experiment ``name`` (its ``result``, read from ``path``), and its
+    claims."""
     title, figures = SECTIONS[name]
-    result = json.loads(path.read_text())
     rows = claims.CLAIMS[name](result)
     folder = path.parent.relative_to(out)
     seeds = result.get("seeds")
@@ -100,12 +102,13 @@ def write_report(
     sections: list[str] = []
     verdicts: list[str] = []
     names = list(results)
+    loaded = {name: json.loads(path.read_text()) for name, path in results.items()}
     for name, path in results.items():
-        lines, rows = section(out, name, entries.get(name, {}), path)
+        lines, rows = section(out, name, entries.get(name, {}), path, loaded[name])
         sections += lines
         verdicts += [row.outcome for row in rows]
     walls = [(n, entries.get(n, {}).get("wall_time_s", 0.0)) for n in names]
-    trials = {n: json.loads(results[n].read_text()).get("trial_time", {}) for n in names}
+    trials = {n: loaded[n].get("trial_time", {}) for n in names}
     reproduced, differ = verdicts.count(claims.REPRODUCED), verdicts.count(claims.DIFFERS)
     versions = ", ".join(f"{k} {v}" for k, v in machine.get("versions", {}).items())
     budget = "quick (tiny budgets, one seed)" if settings.get("quick") else settings["budget"]

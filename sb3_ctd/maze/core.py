@@ -58,6 +58,24 @@ class StepResult(NamedTuple):
     delivered: np.ndarray
 
 
+def steps_between(next_table: np.ndarray, start: int, targets: Sequence[int] | np.ndarray) -> int:
+    """Fewest moves through ``next_table`` (``[cells, actions]`` -> next cell) from cell ``start``
+    to any cell in ``targets`` (-1 if none is reachable)."""
+    reached = np.zeros(len(next_table), dtype=bool)
+    reached[start] = True
+    goal = np.zeros_like(reached)
+    goal[np.asarray(targets)] = True
+    for steps in range(len(next_table) + 1):
+        if (reached & goal).any():
+            return steps
+        grown = reached.copy()
+        grown[next_table[reached].ravel()] = True
+        if (grown == reached).all():
+            return -1
+        reached = grown
+    return -1
+
+
 def move(
     floor: np.ndarray, x: np.ndarray, y: np.ndarray, action: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -236,19 +254,7 @@ class Maze:
 
     def shortest_steps(self, start: int, targets: Sequence[int] | np.ndarray) -> int:
         """Fewest sender actions from cell ``start`` to any cell in ``targets`` (-1 if unreachable)."""
-        reached = np.zeros(self.n_sender_cells, dtype=bool)
-        reached[start] = True
-        goal = np.zeros_like(reached)
-        goal[np.asarray(targets)] = True
-        for steps in range(self.n_sender_cells + 1):
-            if (reached & goal).any():
-                return steps
-            grown = reached.copy()
-            grown[self.sender_next[reached].ravel()] = True
-            if (grown == reached).all():
-                return -1
-            reached = grown
-        return -1
+        return steps_between(self.sender_next, start, targets)
 
     def steps_to_booths(self) -> dict[str, int]:
         """Shortest sender path from the start to each functional booth, on this maze's walls."""

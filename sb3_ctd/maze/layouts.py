@@ -14,13 +14,12 @@ the development ones: report on them, never tune on them).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from sb3_ctd.maze.config import CORRIDOR, ROWS, Booth, Cell, PBMazeConfig
-from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.core import Maze, steps_between
 from sb3_ctd.maze.mi import mi_heatmap
 
 #: Room lengths the generator draws from (both rooms), inclusive.
@@ -52,20 +51,6 @@ class LayoutFacts:
     fastest: int
     booth_mi: dict[str, float]
     room_max_mi: float
-
-
-def steps_between(next_table: np.ndarray, start: int, targets: Sequence[int]) -> int:
-    """Fewest moves through ``next_table`` (``[cells, actions]`` -> next cell) from ``start`` to
-    any of ``targets``; -1 if none is reachable."""
-    frontier, seen, goal = {int(start)}, {int(start)}, {int(t) for t in targets}
-    steps = 0
-    while frontier:
-        if frontier & goal:
-            return steps
-        frontier = {int(c) for cell in frontier for c in next_table[cell]} - seen
-        seen |= frontier
-        steps += 1
-    return -1
 
 
 def layout_facts(config: PBMazeConfig) -> LayoutFacts:
