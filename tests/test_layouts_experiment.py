@@ -35,3 +35,15 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
 def test_a_bad_layout_count_names_the_option(tmp_path):
     with pytest.raises(SettingsError, match="n must be in"):
         layouts.main([*TINY, "--layouts", "99", "--out", str(tmp_path)])
+
+
+def test_only_runs_the_named_layouts_in_the_given_order(tmp_path):
+    args = [*TINY, "--algos", "iql", "--n-envs", "2", "--workers", "1", "--out", str(tmp_path)]
+    data = layouts.main([*args, "--only", "seed-3", "mirrored"])
+    assert list(data["layouts"]) == ["seed-3", "mirrored"]
+    assert set(data["summary"]) == {"IQL@seed-3", "IQL@mirrored"}
+
+
+def test_an_unknown_layout_name_lists_the_split(tmp_path):
+    with pytest.raises(SettingsError, match="no layout seed-1000 in the dev split"):
+        layouts.main([*TINY, "--only", "seed-1000", "--out", str(tmp_path)])

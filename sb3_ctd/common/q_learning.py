@@ -19,7 +19,7 @@ import torch as th
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, observed_steps
 from sb3_ctd.common.cnet import CNetOutput
-from sb3_ctd.common.targets import masked_mean, n_step_returns
+from sb3_ctd.common.targets import lambda_returns, masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_positive, episodes_of
 from sb3_ctd.maze.core import AGENTS
 
@@ -79,13 +79,22 @@ class RecurrentQAlgorithm(RecurrentMultiAgentAlgorithm):
         return self._double_q_targets(batch, agent_index, q_online, target_outputs, self.n_steps)
 
     def _double_q_targets(
-        self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_q: th.Tensor, n_steps: int
+        self,
+        batch: EpisodeBatch,
+        agent_index: int,
+        q_online: th.Tensor,
+        target_q: th.Tensor,
+        n_steps: int,
+        lam: float | None = None,
     ) -> th.Tensor:
         """``n_steps`` double-Q targets of agent ``agent_index``'s :meth:`_rewards`, bootstrapped on
-        the target Q-values ``target_q`` of ``o_{t+1}`` at the online argmax."""
+        the target Q-values ``target_q`` of ``o_{t+1}`` at the online argmax; with ``lam`` Peng's
+        Q(lambda) returns (:func:`lambda_returns`) instead."""
         best = q_online[:, 1:].argmax(-1, keepdim=True)
         next_value = target_q.gather(-1, best).squeeze(-1)
         rewards = self._rewards(batch, agent_index)
+        if lam is not None:
+            return lambda_returns(rewards, batch.dones, next_value, self.gamma, lam)
         return n_step_returns(rewards, batch.dones, next_value, self.gamma, n_steps)
 
     def _cached_target_outputs(self, buffer: EpisodeReplayBuffer, batch: EpisodeBatch, agent_index: int):

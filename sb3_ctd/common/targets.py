@@ -1,4 +1,4 @@
-"""Return maths shared by the learners: masked means and n-step returns on padded episode batches."""
+"""Return maths shared by the learners: masked means, n-step and lambda-returns on padded episode batches."""
 
 from __future__ import annotations
 
@@ -32,3 +32,26 @@ def n_step_returns(
     last = (steps + n_steps - 1).clamp_max(horizon - 1).expand_as(rewards)  # the window's last step
     alive = (ended.gather(1, last) - (ended - done) == 0).to(rewards.dtype)  # no end in the window
     return returns + alive * gamma**n_steps * next_values.gather(1, last)
+
+
+def lambda_returns(
+    rewards: th.Tensor, dones: th.Tensor, next_values: th.Tensor, gamma: float, lam: float
+) -> th.Tensor:
+    """Peng's Q(lambda) returns ``G_t = r_t + gamma ((1 - lambda) V(o_{t+1}) + lambda G_{t+1})``,
+    ``G_t = r_t`` on the step that ends the episode, ``(B, T)``.
+
+    ``lam=1`` is the Monte-Carlo return within the episode, ``lam=0`` the one-step target; in
+    between, every step's target mixes the stored walk with the values of the cells it reached.
+    ``next_values`` and ``dones`` as in :func:`n_step_returns`; one triangular matrix product.
+    """
+    if not 0.0 <= lam <= 1.0:
+        raise ValueError(f"lam must be in [0, 1], got {lam!r}")
+    horizon = rewards.shape[1]
+    done = dones.to(rewards.dtype)
+    ended = th.cumsum(done, 1)
+    before_end = (ended - done == 0).to(rewards.dtype)  # the step exists: at or before the end
+    per_step = (rewards + gamma * (1.0 - lam) * next_values * (1.0 - done)) * before_end
+    steps = th.arange(horizon, device=rewards.device)
+    lag = steps[:, None] - steps[None, :]  # [i, t] = i - t
+    weights = th.where(lag >= 0, (gamma * lam) ** lag.clamp_min(0).to(rewards.dtype), 0.0)
+    return per_step @ weights

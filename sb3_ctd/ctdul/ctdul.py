@@ -91,6 +91,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param iql_n_steps: length of the IQL targets' reward sums after the switch (20: Monte-Carlo
         within an episode; shorter sums bootstrap on the cell a walk reaches instead of valuing it
         by the exit the behaviour took).
+    :param iql_lambda: None: ``iql_n_steps`` targets; a number in [0, 1]: Peng's Q(lambda) targets
+        after the switch instead (1: Monte-Carlo, 0: one step), which value a walk by the cells it
+        reached as well as by the exit the behaviour took.
     :param utilization_beta: the MI reward's weight after the switch (0: the task reward only).
     :param utilization_mi_agents: who is paid that MI reward: ``"both"`` (the team reward, as in
         discovery) or ``"sender"`` (the sender alone, so that it keeps coming to its booth while
@@ -145,6 +148,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         discovery_targets: str = "obl",
         dial: bool = True,
         iql_n_steps: int = 20,
+        iql_lambda: float | None = None,
         utilization_beta: float = 0.0,
         utilization_mi_agents: str = "both",
         utilization_gradient_steps: int | None = None,
@@ -182,6 +186,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         for name, value, minimum in counts:
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+        if iql_lambda is not None:
+            check_probability(iql_lambda=iql_lambda)
         check_probability(
             switch_threshold=switch_threshold,
             discovery_initial_eps=discovery_initial_eps,
@@ -201,6 +207,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.discovery_targets = discovery_targets
         self.dial = bool(dial)
         self.iql_n_steps = iql_n_steps
+        self.iql_lambda = None if iql_lambda is None else float(iql_lambda)
         self.utilization_beta = float(utilization_beta)
         self.utilization_mi_agents = utilization_mi_agents
         self.utilization_gradient_steps = utilization_gradient_steps
@@ -317,7 +324,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     ) -> th.Tensor:
         if self._fictitious_targets:
             return super()._td_targets(batch, agent_index, q_online, target_outputs)
-        return self._double_q_targets(batch, agent_index, q_online, target_outputs, self.iql_n_steps)
+        return self._double_q_targets(
+            batch, agent_index, q_online, target_outputs, self.iql_n_steps, self.iql_lambda
+        )
 
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
         if self.stage == DISCOVERY:

@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--layouts", type=int, default=None, help="the first N layouts of the split (default: all)"
     )
     parser.add_argument(
+        "--only", nargs="+", default=None, metavar="NAME", help="these layouts of the split, by name"
+    )
+    parser.add_argument(
         "--algos",
         nargs="+",
         default=PRESET.algorithms(),
@@ -62,11 +65,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def split_layouts(args: argparse.Namespace) -> dict[str, PBMazeConfig]:
-    """The layouts of ``--split`` (the first ``--layouts`` of them), by name."""
+    """The layouts of ``--split`` (the first ``--layouts`` of them, or those named by ``--only``),
+    by name."""
     try:
-        return dict(zip(layout_names(args.split, args.layouts), layouts(args.split, args.layouts)))
+        configs = dict(zip(layout_names(args.split, args.layouts), layouts(args.split, args.layouts)))
     except ValueError as error:
         raise SettingsError(f"{FIELD}: {error}", "layouts") from error
+    if args.only is None:
+        return configs
+    unknown = [name for name in args.only if name not in configs]
+    if unknown:
+        raise SettingsError(
+            f"{FIELD}: no layout {', '.join(unknown)} in the {args.split} split"
+            f" (it has {', '.join(configs)})",
+            "only",
+        )
+    return {name: configs[name] for name in dict.fromkeys(args.only)}
 
 
 def jobs_for(args: argparse.Namespace, configs: dict[str, PBMazeConfig]) -> list[TrainJob]:
