@@ -9,6 +9,7 @@ import torch as th
 from helpers import QUICK_DIAL, on_booths, spbmaze
 
 from sb3_ctd import CTDUL
+from sb3_ctd.common.targets import lambda_returns
 from sb3_ctd.ctdul.ctdul import delivery_bonuses, first_deliveries
 
 
@@ -67,6 +68,12 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     assert paid.sum() > 0 and (paid[~exits] == 0).all()
     th.testing.assert_close(model._rewards(batch), batch.rewards + paid)
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
+    q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
+    target_q = th.randn(*batch.rewards.shape, 7)
+    model.iql_lambda = 0.8
+    next_value = target_q.gather(-1, q_online[:, 1:].argmax(-1, keepdim=True)).squeeze(-1)
+    want = lambda_returns(model._rewards(batch, 0), batch.dones, next_value, model.gamma, 0.8)
+    th.testing.assert_close(model._td_targets(batch, 0, q_online, target_q), want)
 
 
 def test_ctdul_pays_the_mi_reward_after_the_switch_to_whom_it_is_told():
@@ -143,6 +150,7 @@ def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utili
         {"delivery_bonus": -1},
         {"discovery_initial_eps": 1.5},
         {"discovery_eps_decay": -1e-5},
+        {"iql_lambda": 1.2},
     ],
 )
 def test_bad_ctdul_settings_are_named(kwargs):
