@@ -160,9 +160,7 @@ class StopTrainingOnSolved(BaseCallback):
 
     parent: CTDEvalCallback
 
-    def __init__(
-        self, n_evals: int, threshold: float | None = None, streak: int = 0, verbose: int = 0
-    ):
+    def __init__(self, n_evals: int, threshold: float | None = None, streak: int = 0, verbose: int = 0):
         super().__init__(verbose)
         if n_evals < 1:
             raise ValueError(f"n_evals must be >= 1, got {n_evals}")

@@ -41,7 +41,6 @@ class StepContext(NamedTuple):
     actions: np.ndarray  # (n_envs, n_agents): the actions sent to the envs
 
 
-
 class EpisodeRolloutAlgorithm(ExplorationMixin, CheckedFilesMixin):
     """Whole episodes from lockstep envs, with the hooks through which a learner shapes them:
 

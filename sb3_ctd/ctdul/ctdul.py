@@ -6,13 +6,14 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.common.exploration import linear_epsilon
+from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.validation import check_non_negative, check_probability
 from sb3_ctd.ctdl.ctdl import CTDL
@@ -29,30 +30,29 @@ def first_deliveries(delivered: th.Tensor) -> th.Tensor:
     return delivered * (th.cumsum(delivered, dim=1) == 1)
 
 
-def delivery_bonuses(
-    delivered: th.Tensor,
-    terminated: th.Tensor,
-    bonus: float,
-    episode_limit: int | None = None,
-    at_exit: bool = False,
-) -> th.Tensor:
+def delivery_bonuses(delivered: th.Tensor, bonus: float, episode_limit: int) -> th.Tensor:
     """``(B, T)`` float: CTDUL's delivery bonus on each step.
 
-    ``bonus`` for the first delivered message of each episode, shrunk linearly with its step to
-    0 at ``episode_limit`` (None: not shrunk). Paid on the delivery's step, or with ``at_exit``
-    on the step that ends the episode at an exit (``terminated``) after the delivery's step, so
-    that a delivery earns the bonus only when the receiver goes on to use it.
+    ``bonus`` on the step of the first delivered message of each episode, shrunk linearly with that
+    step to 0 at ``episode_limit``: a message is worth the time left to use it, so the sender is
+    paid to deliver early rather than merely to deliver, and, paid once, not for camping after it.
     """
     first = first_deliveries(delivered)
-    if episode_limit is not None:
-        first = first * (
-            1.0 - th.arange(first.shape[1], device=first.device, dtype=first.dtype) / episode_limit
-        )
-    if not at_exit:
-        return bonus * first
-    sent = delivered.to(th.float32)
-    heard = (th.cumsum(sent, dim=1) - sent) > 0  # a message delivered on an earlier step
-    return bonus * first.sum(dim=1, keepdim=True) * (terminated & heard)
+    steps = th.arange(first.shape[1], device=first.device, dtype=first.dtype)
+    return bonus * first * (1.0 - steps / episode_limit)
+
+
+#: Options of earlier versions that this one no longer has, with the value that behaves as this
+#: version does: a saved model with another value was trained differently and is refused.
+REMOVED_OPTIONS: dict[str, Any] = {
+    "bonus_at_exit": False,
+    "early_delivery": True,
+    "utilization_beta": 0.0,
+    "utilization_mi_agents": "both",
+    "final_learning_rate": None,
+    "alpha": 0.0,
+    "temperature": 0.1,
+}
 
 
 class CTDUL(DIALAlgorithm, CTDL):
@@ -61,60 +61,26 @@ class CTDUL(DIALAlgorithm, CTDL):
     Two stages, saved with the model (a resumed run goes on in its stage):
 
     1. **Discovery**: CTDL (OBL's fictitious targets, the MI reward ``beta`` and the MI loss
-       ``kappa``, Boltzmann play at temperature 0.1). DIAL's replay already collects the episodes
-       with a delivered message.
-    2. **Utilization**: independent Q-learning (double-Q ``iql_n_steps`` targets, epsilon-greedy
-       play) plus DIAL's updates and discretised hints, so that a protocol can form.
+       ``kappa``, Boltzmann play at OBL's temperature 0.1). DIAL's replay already collects the
+       episodes with a delivered message.
+    2. **Utilization**: independent Q-learning (double-Q targets, epsilon-greedy play) plus DIAL's
+       updates and discretised hints, so that a protocol can form; the reward is the task's plus
+       the early-delivery bonus (:func:`delivery_bonuses`).
 
     The paper leaves the switch, the reward after it and the exploration unstated; each is a
     parameter here. ``switch="auto"`` (beyond the paper, which names a fixed switch as its
-    limitation) moves on once discovery is consistent: every ``switch_check_freq`` episodes the
-    greedy policy plays ``switch_check_episodes`` episodes of the maze, and when a message is
-    delivered in at least ``switch_threshold`` of them at ``switch_patience`` checks in a row,
+    limitation) moves on once discovery is consistent: every :attr:`switch_check_freq` episodes
+    the greedy policy plays :attr:`switch_check_episodes` episodes of the maze, and when a message
+    is delivered in at least ``switch_threshold`` of them at ``switch_patience`` checks in a row,
     utilization starts; ``n_discovery_episodes`` is then the latest switch. ``switch="fixed"``
     switches after exactly ``n_discovery_episodes`` episodes (the paper's reading).
 
-    With ``policy_kwargs={"mi_value_head": True}`` the MI reward's part of Q has its own head
-    during discovery (:class:`~sb3_ctd.ctdl.mi_shaping.MIShapingAlgorithm`), and the switch
-    drops it from the Q-values at once: utilization starts from the task head's values instead
-    of waiting for Q-values inflated by the MI reward to decay.
+    The constructor takes CTDUL's own parameters and those of its bases that it uses (documented
+    below, after CTDUL's own); the rest of the base learners' are fixed: the paper's OBL
+    temperature (0.1) and entropy factor (0), one learning rate throughout, DIAL's noise and
+    message scale.
 
-    :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
-    :param switch: ``"auto"`` or ``"fixed"``.
-    :param switch_threshold: the greedy delivery fraction that counts as consistent discovery.
-    :param switch_patience: consecutive checks at or above the threshold before the switch.
-    :param switch_check_freq: episodes between two checks (auto switch).
-    :param switch_check_episodes: greedy episodes per check.
-    :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
-        the paper's IQL + MI + DIAL ablation).
-    :param dial: DIAL's updates and hints after the switch (False: the OBL + MI, then IQL ablation).
-    :param iql_n_steps: length of the IQL targets' reward sums after the switch (20: Monte-Carlo
-        within an episode; shorter sums bootstrap on the cell a walk reaches instead of valuing it
-        by the exit the behaviour took).
-    :param iql_lambda: None: ``iql_n_steps`` targets; a number in [0, 1]: Peng's Q(lambda) targets
-        after the switch instead (1: Monte-Carlo, 0: one step), which value a walk by the cells it
-        reached as well as by the exit the behaviour took.
-    :param utilization_beta: the MI reward's weight after the switch (0: the task reward only).
-    :param utilization_mi_agents: who is paid that MI reward: ``"both"`` (the team reward, as in
-        discovery) or ``"sender"`` (the sender alone, so that it keeps coming to its booth while
-        the receiver learns from the task reward and the delivery bonus only).
-    :param utilization_gradient_steps: gradient updates per ``train_freq`` finished episodes after
-        the switch (None: ``gradient_steps`` in both stages): a higher replay ratio for
-        utilization alone.
-    :param delivery_bonus: a team reward after the switch on the first delivered message of each
-        episode (once: it pays both agents for meeting while a protocol forms, but not for
-        staying on the booths after the message).
-    :param early_delivery: the delivery bonus shrinks linearly with the step of the delivery, to 0
-        at the episode limit: a message is worth the time left to use it, so the sender is paid
-        to deliver early rather than merely to deliver.
-    :param bonus_at_exit: pay the delivery bonus on the step the receiver exits after the
-        delivery instead of on the delivery itself: meeting and then camping on the booths
-        earns nothing, meeting and then taking an exit earns the bonus (and the exit's reward).
-    :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
-        discovery (0: Boltzmann play only, as in the paper), held for ``exploration_repeat``
-        steps: it helps the sender find a booth that is a long walk away.
-    :param discovery_final_eps: the floor of epsilon during discovery.
-    :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
+    :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4).
     :param exploration_initial_eps: epsilon at the switch.
     :param exploration_final_eps: the floor of epsilon.
     :param exploration_decay: epsilon falls by this much per env step after the switch.
@@ -122,63 +88,88 @@ class CTDUL(DIALAlgorithm, CTDL):
         its epsilon is on): an exploratory action is held for ``n ~ Zeta(exploration_repeat)``
         steps (None: one step), so that a receiver that has learned to wait after a token also
         walks the several cells to the exit the token means.
-    :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4; CTDL's own default
-        does not apply to CTDUL).
-    :param final_learning_rate: None (the default): ``learning_rate`` throughout; a number: the
-        base learner's step schedule (CTDL's default drops to 1e-4 after its exploration).
     :param beta: MI reward factor during discovery (the paper: 2.0).
     :param kappa: MI loss factor during discovery (the paper: 1.0).
-    :param alpha: entropy factor during discovery (the paper: 0.0).
-    :param dial_buffer_size: capacity of DIAL's replay of delivered episodes, in transitions.
-    :param dial_batch_size: episodes per DIAL update.
-    :param dru_sigma: std of the DRU's training noise.
-    :param message_scale: the message's scale before the DRU.
+    :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
+    :param switch: ``"auto"`` or ``"fixed"``.
+    :param switch_threshold: the greedy delivery fraction that counts as consistent discovery.
+    :param switch_patience: consecutive checks at or above the threshold before the switch.
+    :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
+        the paper's IQL + MI + DIAL ablation).
+    :param dial: DIAL's updates and hints after the switch (False: the CTDL + IQL ablation).
+    :param iql_n_steps: length of the IQL targets' reward sums after the switch (20: Monte-Carlo
+        within an episode; shorter sums bootstrap on the cell a walk reaches instead of valuing it
+        by the exit the behaviour took).
+    :param iql_lambda: None: ``iql_n_steps`` targets; a number in [0, 1]: Peng's Q(lambda) targets
+        after the switch instead (1: Monte-Carlo, 0: one step), which value a walk by the cells it
+        reached as well as by the exit the behaviour took.
+    :param delivery_bonus: the early-delivery bonus after the switch (0: none).
+    :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
+        discovery (0: Boltzmann play only, as in the paper), held for ``exploration_repeat``
+        steps: it helps the sender find a booth that is a long walk away.
+    :param discovery_final_eps: the floor of epsilon during discovery.
+    :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
+    :param utilization_gradient_steps: gradient updates per ``train_freq`` finished episodes after
+        the switch (None: ``gradient_steps`` in both stages): a higher replay ratio for
+        utilization alone.
     """
+
+    #: Episodes between two checks of the automatic switch.
+    switch_check_freq: int = 100
+    #: Greedy episodes per check, on a separate env of the model's maze.
+    switch_check_episodes: int = 20
 
     def __init__(
         self,
-        policy,
-        env,
-        n_discovery_episodes: int = 5_000,
-        switch: str = "auto",
-        switch_threshold: float = 0.9,
-        switch_patience: int = 3,
-        switch_check_freq: int = 100,
-        switch_check_episodes: int = 20,
-        discovery_targets: str = "obl",
-        dial: bool = True,
-        iql_n_steps: int = 20,
-        iql_lambda: float | None = None,
-        utilization_beta: float = 0.0,
-        utilization_mi_agents: str = "both",
-        utilization_gradient_steps: int | None = None,
-        delivery_bonus: float = 0.5,
-        early_delivery: bool = True,
-        bonus_at_exit: bool = False,
-        discovery_initial_eps: float = 0.0,
-        discovery_final_eps: float = 0.0,
-        discovery_eps_decay: float = 0.0,
+        policy: str | type[MlpLstmPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-4,
+        buffer_size: int = 10_000,
+        learning_starts: int = 1000,
+        batch_size: int = 32,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 2,
+        gradient_steps: int = 1,
+        target_update_interval: int = 100,
+        max_grad_norm: float = 10.0,
         exploration_initial_eps: float = 0.3,
         exploration_final_eps: float = 0.05,
         exploration_decay: float = 2e-6,
         exploration_repeat: float | None = 2.0,
-        learning_rate: float | Schedule = 1e-4,
-        final_learning_rate: float | None = None,
-        **kwargs: Any,
+        beta: float = 2.0,
+        kappa: float = 1.0,
+        n_discovery_episodes: int = 5_000,
+        switch: str = "auto",
+        switch_threshold: float = 0.9,
+        switch_patience: int = 3,
+        discovery_targets: str = "obl",
+        dial: bool = True,
+        iql_n_steps: int = 20,
+        iql_lambda: float | None = None,
+        delivery_bonus: float = 0.5,
+        discovery_initial_eps: float = 0.0,
+        discovery_final_eps: float = 0.0,
+        discovery_eps_decay: float = 0.0,
+        utilization_gradient_steps: int | None = None,
+        dial_buffer_size: int = 10_000,
+        dial_batch_size: int = 32,
+        mirror_exits: bool = False,
+        n_threads: int | None = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
     ):
         if switch not in ("auto", "fixed"):
             raise ValueError(f"switch must be 'auto' or 'fixed', got {switch!r}")
         if discovery_targets not in ("obl", "iql"):
             raise ValueError(f"discovery_targets must be 'obl' or 'iql', got {discovery_targets!r}")
-        if utilization_mi_agents not in ("both", "sender"):
-            raise ValueError(
-                f"utilization_mi_agents must be 'both' or 'sender', got {utilization_mi_agents!r}"
-            )
         counts = [
             ("n_discovery_episodes", n_discovery_episodes, 0),
             ("switch_patience", switch_patience, 1),
-            ("switch_check_freq", switch_check_freq, 1),
-            ("switch_check_episodes", switch_check_episodes, 1),
             ("iql_n_steps", iql_n_steps, 1),
         ]
         if utilization_gradient_steps is not None:
@@ -193,30 +184,20 @@ class CTDUL(DIALAlgorithm, CTDL):
             discovery_initial_eps=discovery_initial_eps,
             discovery_final_eps=discovery_final_eps,
         )
-        check_non_negative(
-            utilization_beta=utilization_beta,
-            delivery_bonus=delivery_bonus,
-            discovery_eps_decay=discovery_eps_decay,
-        )
+        check_non_negative(delivery_bonus=delivery_bonus, discovery_eps_decay=discovery_eps_decay)
         self.n_discovery_episodes = n_discovery_episodes
         self.switch = switch
         self.switch_threshold = float(switch_threshold)
         self.switch_patience = switch_patience
-        self.switch_check_freq = switch_check_freq
-        self.switch_check_episodes = switch_check_episodes
         self.discovery_targets = discovery_targets
         self.dial = bool(dial)
         self.iql_n_steps = iql_n_steps
         self.iql_lambda = None if iql_lambda is None else float(iql_lambda)
-        self.utilization_beta = float(utilization_beta)
-        self.utilization_mi_agents = utilization_mi_agents
-        self.utilization_gradient_steps = utilization_gradient_steps
         self.delivery_bonus = float(delivery_bonus)
-        self.early_delivery = bool(early_delivery)
-        self.bonus_at_exit = bool(bonus_at_exit)
         self.discovery_initial_eps = float(discovery_initial_eps)
         self.discovery_final_eps = float(discovery_final_eps)
         self.discovery_eps_decay = float(discovery_eps_decay)
+        self.utilization_gradient_steps = utilization_gradient_steps
         self.stage = DISCOVERY
         self.switch_episode: int | None = None
         self._switch_timestep = 0
@@ -224,13 +205,33 @@ class CTDUL(DIALAlgorithm, CTDL):
         super().__init__(
             policy,
             env,
+            learning_rate=learning_rate,
+            final_learning_rate=None,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            target_update_interval=target_update_interval,
+            max_grad_norm=max_grad_norm,
             exploration_initial_eps=exploration_initial_eps,
             exploration_final_eps=exploration_final_eps,
             exploration_decay=exploration_decay,
             exploration_repeat=exploration_repeat,
-            learning_rate=learning_rate,
-            final_learning_rate=final_learning_rate,
-            **kwargs,
+            beta=beta,
+            kappa=kappa,
+            dial_buffer_size=dial_buffer_size,
+            dial_batch_size=dial_batch_size,
+            mirror_exits=mirror_exits,
+            n_threads=n_threads,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
         )
 
     # ------------------------------------------------------------------ stages
@@ -243,8 +244,20 @@ class CTDUL(DIALAlgorithm, CTDL):
         return self.stage == DISCOVERY and self.discovery_targets == "obl"
 
     def _setup_model(self) -> None:
+        self._check_removed_options()
         super()._setup_model()
         self.policy.mi_in_q_values = self.stage == DISCOVERY  # a loaded model is in its stage
+
+    def _check_removed_options(self) -> None:
+        """A model saved by an earlier version keeps loading if it was trained as this version
+        trains; one trained with an option this version no longer has is refused by name."""
+        for name, value in REMOVED_OPTIONS.items():
+            if name in vars(self) and vars(self)[name] != value:
+                raise ValueError(
+                    f"this model was trained with {name}={vars(self)[name]!r}, an option this "
+                    f"version of CTDUL no longer has (it behaves as {name}={value!r}): load it with "
+                    "the sb3-ctd version that saved it"
+                )
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_check_env"]
@@ -332,16 +345,10 @@ class CTDUL(DIALAlgorithm, CTDL):
         if self.stage == DISCOVERY:
             return super()._rewards(batch, agent_index)
         assert self.maze_config is not None  # set up with the model
-        bonus = delivery_bonuses(
-            batch.extras["message_delivered"] & batch.mask,
-            batch.terminated & batch.mask,
-            self.delivery_bonus,
-            self.maze_config.episode_limit if self.early_delivery else None,
-            self.bonus_at_exit,
+        delivered = batch.extras["message_delivered"] & batch.mask
+        return batch.rewards + delivery_bonuses(
+            delivered, self.delivery_bonus, self.maze_config.episode_limit
         )
-        paid_mi = self.utilization_mi_agents == "both" or agent_index == AGENTS.index("sender")
-        mi = self.utilization_beta * batch.extras["mi"] if paid_mi else 0.0
-        return batch.rewards + mi + bonus
 
     def _mi_losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         return super()._mi_losses(batch, online) if self.stage == DISCOVERY else {}

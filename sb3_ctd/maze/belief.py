@@ -69,7 +69,6 @@ from sb3_ctd.maze.sampling import RngLike, sample_categorical, uniforms
 _TOKEN_COLUMN = np.array([1, 0, 2])
 
 
-
 # ---------------------------------------------------------------------------------------- tables
 @dataclass(frozen=True, eq=False)
 class BeliefTables:

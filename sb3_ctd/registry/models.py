@@ -4,7 +4,6 @@ hyper-parameters its class chain takes, and those a built model records."""
 from __future__ import annotations
 
 import difflib
-import inspect
 from collections.abc import Mapping
 from typing import Any
 
@@ -13,6 +12,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
+from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.common.evaluation import maze_config
 from sb3_ctd.registry.algorithms import canonical_name, get_algorithm
 
@@ -39,16 +39,10 @@ def make_model(
 
 
 def constructor_parameters(cls: type[BaseAlgorithm]) -> dict[str, Any]:
-    """The keyword arguments ``cls`` takes over its class chain (``IQL`` passes ``**kwargs`` on),
-    less ``policy`` and ``env``, with their defaults (the first class's; ``inspect.Parameter.empty``
-    for none)."""
-    params: dict[str, Any] = {}
-    for klass in cls.__mro__:
-        if "__init__" in vars(klass) and issubclass(klass, BaseAlgorithm) and klass is not BaseAlgorithm:
-            for p in inspect.signature(vars(klass)["__init__"]).parameters.values():
-                if p.kind is p.POSITIONAL_OR_KEYWORD and p.name not in ("self", "policy", "env"):
-                    params.setdefault(p.name, p.default)
-    return params
+    """The keyword arguments ``cls`` takes over its class chain (``IQL`` passes ``**kwargs`` on;
+    ``CTDUL`` does not), less ``policy`` and ``env``, with their defaults (the first class's;
+    ``inspect.Parameter.empty`` for none)."""
+    return {name: p.default for name, p in init_parameters(cls).items() if name not in ("policy", "env")}
 
 
 def check_hyperparameters(name: str, hyperparams: Mapping[str, Any]) -> None:

@@ -9,22 +9,17 @@ import torch as th
 from helpers import QUICK_DIAL, on_booths, spbmaze
 
 from sb3_ctd import CTDUL
+from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.common.targets import lambda_returns
 from sb3_ctd.ctdul.ctdul import delivery_bonuses, first_deliveries
 
 
-def test_delivery_bonuses_on_the_delivery_or_on_the_exit_after_it():
+def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
     delivered = th.tensor([[0, 1, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0]]).bool()
-    # episode 0 exits after its delivery, 1 unheard, 2 is truncated, 3 on the delivery's own step
-    terminated = th.tensor([[0, 0, 0, 1, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 1, 0]]).bool()
-    on_delivery = delivery_bonuses(delivered, terminated, 0.5)
-    assert on_delivery.tolist() == [[0, 0.5, 0, 0, 0], [0] * 5, [0, 0, 0.5, 0, 0], [0, 0, 0, 0.5, 0]]
-    early = delivery_bonuses(delivered, terminated, 0.5, episode_limit=10)
-    th.testing.assert_close(early[:, 1:4].sum(dim=1), th.tensor([0.45, 0.0, 0.4, 0.35]))
-    at_exit = delivery_bonuses(delivered, terminated, 0.5, episode_limit=10, at_exit=True)
+    paid = delivery_bonuses(delivered, 0.5, episode_limit=10)
     expected = th.zeros(4, 5)
-    expected[0, 3] = 0.45
-    th.testing.assert_close(at_exit, expected)
+    expected[0, 1], expected[2, 2], expected[3, 3] = 0.45, 0.4, 0.35  # 0.5 x (1 - step / 10), once
+    th.testing.assert_close(paid, expected)
 
 
 def test_first_deliveries():
@@ -46,9 +41,7 @@ def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_p
 
 
 def test_ctdul_targets_and_rewards_change_with_the_stage():
-    model = CTDUL(
-        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, early_delivery=False, **QUICK_DIAL
-    )
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_DIAL)
     model.learning_starts = 10**6
     model.learn(400)
     batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
@@ -58,15 +51,11 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     assert model._target_outputs(batch, 0).shape == batch.rewards.shape  # OBL's bootstrap per step
     model.start_utilization()
     delivered = batch.extras["message_delivered"] & batch.mask
-    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered))
-    model.early_delivery = True
     left = 1 - th.arange(batch.rewards.shape[1]) / 20
-    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left)
-    model.bonus_at_exit = True
-    exits = batch.terminated & batch.mask
-    paid = delivery_bonuses(delivered, exits, 0.5, episode_limit=20, at_exit=True)
-    assert paid.sum() > 0 and (paid[~exits] == 0).all()
-    th.testing.assert_close(model._rewards(batch), batch.rewards + paid)
+    for agent_index in (None, 0, 1):  # the same team reward for both, no MI after the switch
+        th.testing.assert_close(
+            model._rewards(batch, agent_index), batch.rewards + 0.5 * first_deliveries(delivered) * left
+        )
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
     q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
     target_q = th.randn(*batch.rewards.shape, 7)
@@ -76,29 +65,21 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     th.testing.assert_close(model._td_targets(batch, 0, q_online, target_q), want)
 
 
-def test_ctdul_pays_the_mi_reward_after_the_switch_to_whom_it_is_told():
-    model = CTDUL(
-        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, delivery_bonus=0.0, **QUICK_DIAL
-    )
-    model.learning_starts = 10**6
-    model.learn(400)
-    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
-    assert (batch.extras["mi"] > 0).any()
-    model.start_utilization()
-    model.utilization_beta = 0.1
-    paid = batch.rewards + 0.1 * batch.extras["mi"]
-    for agent_index in (None, 0, 1):
-        th.testing.assert_close(model._rewards(batch, agent_index), paid)
-    model.utilization_mi_agents = "sender"
-    th.testing.assert_close(model._rewards(batch, 0), paid)
-    th.testing.assert_close(model._rewards(batch, 1), batch.rewards)
-    # and the sender's TD targets see it, the receiver's do not
-    q_online = th.zeros(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
-    target_q = th.zeros(*batch.rewards.shape, 7)
-    sender, receiver = (model._double_q_targets(batch, k, q_online, target_q, 1) for k in (0, 1))
-    th.testing.assert_close(sender - receiver, 0.1 * batch.extras["mi"])
-    with pytest.raises(ValueError, match="utilization_mi_agents"):
-        CTDUL("MlpLstmPolicy", on_booths(), utilization_mi_agents="receiver", **QUICK_DIAL)
+def test_ctdul_takes_only_its_documented_parameters():
+    params = init_parameters(CTDUL)
+    assert len(params) <= 41 and "final_learning_rate" not in params and "temperature" not in params
+    assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
+    with pytest.raises(TypeError, match="bonus_at_exit"):
+        CTDUL("MlpLstmPolicy", spbmaze(), bonus_at_exit=True)
+
+
+@pytest.mark.parametrize(("name", "value"), [("bonus_at_exit", True), ("utilization_beta", 0.05)])
+def test_a_model_trained_with_a_removed_option_is_refused_by_name(tmp_path, name, value):
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_DIAL)
+    setattr(model, name, value)  # as an earlier version saved it
+    model.save(tmp_path / "old.zip")
+    with pytest.raises(ValueError, match=f"trained with {name}={value!r}"):
+        CTDUL.load(tmp_path / "old.zip")
 
 
 def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
@@ -106,11 +87,11 @@ def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
         "MlpLstmPolicy",
         spbmaze(),
         seed=0,
-        switch_check_freq=5,
         switch_patience=2,
         switch_threshold=0.5,
         **QUICK_DIAL,
     )
+    model.switch_check_freq = 5  # a class attribute, here set on the model
     fractions = iter([0.6, 0.2, 0.7, 0.9])
     model.greedy_delivery_fraction = lambda: next(fractions)
     model.learn(1500, callback=None)

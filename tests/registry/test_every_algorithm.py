@@ -8,7 +8,6 @@ A new entry is covered by registering it; ``helpers.quick_overrides`` makes it c
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
 import subprocess
@@ -31,8 +30,8 @@ from helpers import (
 )
 
 from sb3_ctd import evaluate
-from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.buffers import EpisodeReplayBuffer
+from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.maze.core import AGENTS
 from sb3_ctd.registry import ALGORITHMS, get_algorithm, hyperparameters, load_model, make_model
 
@@ -236,13 +235,7 @@ def test_an_entry_refuses_an_env_without_its_overrides():
 
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda cls: cls.__name__)
 def test_every_constructor_parameter_is_documented_in_the_class_docstring(cls):
-    names = {
-        name
-        for klass in cls.__mro__
-        if "__init__" in vars(klass) and issubclass(klass, RecurrentMultiAgentAlgorithm)
-        for name, p in inspect.signature(vars(klass)["__init__"]).parameters.items()
-        if p.kind is p.POSITIONAL_OR_KEYWORD and name not in ("self", "_init_setup_model")
-    }
+    names = set(init_parameters(cls)) - {"_init_setup_model"}
     missing = sorted(name for name in names if f":param {name}:" not in cls.__doc__)
     assert not missing, f"{cls.__name__} does not document {missing}"
     assert ":param kwargs" not in cls.__doc__
