@@ -30,16 +30,20 @@ def first_deliveries(delivered: th.Tensor) -> th.Tensor:
     return delivered * (th.cumsum(delivered, dim=1) == 1)
 
 
-def delivery_bonuses(delivered: th.Tensor, bonus: float, episode_limit: int) -> th.Tensor:
+def delivery_bonuses(
+    delivered: th.Tensor, bonus: float, episode_limit: int, first_step: int = 0
+) -> th.Tensor:
     """``(B, T)`` float: CTDUL's delivery bonus on each step.
 
     ``bonus`` on the step of the first delivered message of each episode, shrunk linearly with that
-    step to 0 at ``episode_limit``: a message is worth the time left to use it, so the sender is
-    paid to deliver early rather than merely to deliver, and, paid once, not for camping after it.
+    step from ``first_step`` (the full bonus there and before) to 0 at ``episode_limit``: a message
+    is worth the time left to use it, so the sender is paid to deliver early rather than merely to
+    deliver, and, paid once, not for camping after it.
     """
     first = first_deliveries(delivered)
     steps = th.arange(first.shape[1], device=first.device, dtype=first.dtype)
-    return bonus * first * (1.0 - steps / episode_limit)
+    left = 1.0 - (steps - first_step).clamp_min(0.0) / (episode_limit - first_step)
+    return bonus * first * left
 
 
 #: Options of earlier versions that this one no longer has, with the value that behaves as this
@@ -104,6 +108,9 @@ class CTDUL(DIALAlgorithm, CTDL):
         after the switch instead (1: Monte-Carlo, 0: one step), which value a walk by the cells it
         reached as well as by the exit the behaviour took.
     :param delivery_bonus: the early-delivery bonus after the switch (0: none).
+    :param bonus_from_fastest: the bonus shrinks from the maze's fastest possible delivery
+        (:attr:`~sb3_ctd.maze.core.Maze.fastest_delivery_step`) instead of from the episode's start,
+        so that the fastest delivery earns the whole bonus on every layout, a far booth included.
     :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
         discovery (0: Boltzmann play only, as in the paper), held for ``exploration_repeat``
         steps: it helps the sender find a booth that is a long walk away.
@@ -147,6 +154,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         iql_n_steps: int = 20,
         iql_lambda: float | None = None,
         delivery_bonus: float = 0.5,
+        bonus_from_fastest: bool = False,
         discovery_initial_eps: float = 0.0,
         discovery_final_eps: float = 0.0,
         discovery_eps_decay: float = 0.0,
@@ -194,6 +202,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.iql_n_steps = iql_n_steps
         self.iql_lambda = None if iql_lambda is None else float(iql_lambda)
         self.delivery_bonus = float(delivery_bonus)
+        self.bonus_from_fastest = bool(bonus_from_fastest)
         self.discovery_initial_eps = float(discovery_initial_eps)
         self.discovery_final_eps = float(discovery_final_eps)
         self.discovery_eps_decay = float(discovery_eps_decay)
@@ -346,9 +355,9 @@ class CTDUL(DIALAlgorithm, CTDL):
             return super()._rewards(batch, agent_index)
         assert self.maze_config is not None  # set up with the model
         delivered = batch.extras["message_delivered"] & batch.mask
-        return batch.rewards + delivery_bonuses(
-            delivered, self.delivery_bonus, self.maze_config.episode_limit
-        )
+        first_step = self.maze.fastest_delivery_step if self.bonus_from_fastest else 0
+        bonus = delivery_bonuses(delivered, self.delivery_bonus, self.maze_config.episode_limit, first_step)
+        return batch.rewards + bonus
 
     def _mi_losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         return super()._mi_losses(batch, online) if self.stage == DISCOVERY else {}

@@ -269,6 +269,14 @@ class Maze:
         """Fewest sender actions from the start to any functional booth."""
         return min(self.steps_to_booths().values())
 
+    @property
+    def fastest_delivery_step(self) -> int:
+        """The earliest step (0-based) on which a hint can be delivered: both agents on their booths,
+        the sender on its nearest reachable one (-1: no booth or the receiver's booth unreachable)."""
+        reachable = [s for s in self.steps_to_booths().values() if s >= 0]
+        receiver = steps_between(self.receiver_next, self.receiver_start, [self.receiver_booth])
+        return max(min(reachable), receiver) if reachable and receiver >= 0 else -1
+
     # ------------------------------------------------------------------ dynamics
     def reset_state(self, goal: np.ndarray) -> MazeState:
         """Initial states (both agents on their starts, token 0, t 0) for the given goals."""

@@ -61,10 +61,8 @@ def layout_facts(config: PBMazeConfig) -> LayoutFacts:
     receiver_steps = steps_between(maze.receiver_next, maze.receiver_start, [maze.receiver_booth])
     exit_steps = steps_between(maze.receiver_next, maze.receiver_booth, exits)
     sender_steps = maze.steps_to_booths()
-    reachable = [s for s in sender_steps.values() if s >= 0]
-    fastest = (
-        max(min(reachable), receiver_steps) + 1 + exit_steps if reachable and receiver_steps >= 0 else -1
-    )
+    delivery = maze.fastest_delivery_step
+    fastest = delivery + 1 + exit_steps if delivery >= 0 and exit_steps >= 0 else -1
     heat = mi_heatmap(config)
     booth_mi = {
         name: float(heat[b.position[1], b.position[0]]) for name, b in zip(config.booth_names, config.booths)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 from helpers import QUICK_DIAL, on_booths, spbmaze
+from scripted_pairs import Pair
 
 from sb3_ctd import CTDUL
 from sb3_ctd.common.docs import init_parameters
@@ -20,6 +21,22 @@ def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
     expected = th.zeros(4, 5)
     expected[0, 1], expected[2, 2], expected[3, 3] = 0.45, 0.4, 0.35  # 0.5 x (1 - step / 10), once
     th.testing.assert_close(paid, expected)
+    from_fastest = delivery_bonuses(delivered, 0.5, episode_limit=10, first_step=2)
+    expected[0, 1], expected[2, 2], expected[3, 3] = 0.5, 0.5, 0.5 * (1 - 1 / 8)  # full until step 2
+    th.testing.assert_close(from_fastest, expected)
+
+
+def test_the_fastest_delivery_step_is_where_a_scripted_pair_delivers():
+    env = spbmaze()
+    obs, _ = env.reset(seed=0)
+    pair, state, start = Pair(), None, np.array([True])
+    for step in range(20):
+        actions, state = pair.predict({k: v[None] for k, v in obs.items()}, state, start)
+        obs, _, _, _, info = env.step(actions[0])
+        start = np.array([False])
+        if info["message_delivered"]:
+            break
+    assert step == env.unwrapped.maze.fastest_delivery_step == 3
 
 
 def test_first_deliveries():
@@ -56,6 +73,11 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
         th.testing.assert_close(
             model._rewards(batch, agent_index), batch.rewards + 0.5 * first_deliveries(delivered) * left
         )
+    model.bonus_from_fastest = True  # on_booths: both agents start on their booths, step 0
+    th.testing.assert_close(
+        model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left
+    )
+    assert model.maze.fastest_delivery_step == 0
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
     q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
     target_q = th.randn(*batch.rewards.shape, 7)
@@ -67,7 +89,7 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
 
 def test_ctdul_takes_only_its_documented_parameters():
     params = init_parameters(CTDUL)
-    assert len(params) <= 41 and "final_learning_rate" not in params and "temperature" not in params
+    assert "final_learning_rate" not in params and "temperature" not in params and "kwargs" not in params
     assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
     with pytest.raises(TypeError, match="bonus_at_exit"):
         CTDUL("MlpLstmPolicy", spbmaze(), bonus_at_exit=True)
