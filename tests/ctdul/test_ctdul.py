@@ -29,14 +29,13 @@ def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
 def test_the_fastest_delivery_step_is_where_a_scripted_pair_delivers():
     env = spbmaze()
     obs, _ = env.reset(seed=0)
-    pair, state, start = Pair(), None, np.array([True])
+    pair, state, start, delivered_on = Pair(), None, np.array([True]), []
     for step in range(20):
         actions, state = pair.predict({k: v[None] for k, v in obs.items()}, state, start)
         obs, _, _, _, info = env.step(actions[0])
         start = np.array([False])
-        if info["message_delivered"]:
-            break
-    assert step == env.unwrapped.maze.fastest_delivery_step == 3
+        delivered_on += [step] if info["message_delivered"] else []
+    assert delivered_on[0] == env.unwrapped.maze.fastest_delivery_step == 3
 
 
 def test_first_deliveries():
