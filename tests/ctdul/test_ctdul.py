@@ -32,9 +32,11 @@ def test_the_fastest_delivery_step_is_where_a_scripted_pair_delivers():
     pair, state, start, delivered_on = Pair(), None, np.array([True]), []
     for step in range(20):
         actions, state = pair.predict({k: v[None] for k, v in obs.items()}, state, start)
-        obs, _, _, _, info = env.step(actions[0])
+        obs, _, terminated, truncated, info = env.step(actions[0])
         start = np.array([False])
         delivered_on += [step] if info["message_delivered"] else []
+        if terminated or truncated:
+            break
     assert delivered_on[0] == env.unwrapped.maze.fastest_delivery_step == 3
 
 
