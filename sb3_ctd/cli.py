@@ -35,7 +35,7 @@ from sb3_ctd.registry.algorithms import ALGORITHMS
 from sb3_ctd.registry.envs import make_env
 from sb3_ctd.registry.loader import load_model
 from sb3_ctd.settings import PROG, SettingsError, TrainSettings, add_arguments, flag, from_args, parse_kwargs
-from sb3_ctd.training import MAX_EVAL_ENVS, TrainingInterrupted, train_run
+from sb3_ctd.training import MAX_EVAL_ENVS, TrainingInterrupted, interrupt_on_signals, train_run
 
 __all__ = ["EXPERIMENTS", "build_parser", "format_metrics", "main", "parse_kwargs"]
 
@@ -273,7 +273,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.argv = argv
     th.set_num_threads(1)  # one process per seed on a small machine: threads only contend
     try:
-        return args.handler(args)
+        with interrupt_on_signals():  # SIGTERM stops a command as Ctrl-C does
+            return args.handler(args)
     except SettingsError as error:  # it names a setting's field: the user typed its flag
         print(f"{PROG}: error: {' '.join(error.render(flag).split())}", file=sys.stderr)
         return 2

@@ -55,6 +55,7 @@ def resume_point(settings: TrainSettings, run: dict[str, Any]) -> dict[str, Any]
         return None
     config = read_json(out / "config.json") or {}
     recorded = config.get("run") or {}
+    run = json.loads(json.dumps(run))  # as recorded: tuples (a layout's cells) are lists there
     changed = [key for key in run if key != "budget" and recorded.get(key) != run[key]]
     unit, asked = settings.budget
     if unit not in recorded.get("budget", {}):

@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import csv
 import math
+import signal
 import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +49,7 @@ __all__ = [  # the settings' names too: 0.1.0 had them here
     "TrainingInterrupted",
     "check_buildable",
     "derive_seed",
+    "interrupt_on_signals",
     "parse_kwargs",
     "train_run",
 ]
@@ -64,6 +69,32 @@ class TrainingInterrupted(KeyboardInterrupt):
 
     def __str__(self) -> str:
         return f"checkpoint at {self.episodes} episodes in {self.checkpoint}"
+
+
+@contextmanager
+def interrupt_on_signals() -> Iterator[None]:
+    """Within the block SIGTERM (a scheduler's, a pool's or ``kill``'s stop) interrupts as Ctrl-C
+    does, with a ``KeyboardInterrupt``, so that a run saves its checkpoint before it ends (SIGINT
+    too, unless it is ignored, as in a background job). After the first of them both are ignored
+    until the block ends, so that a second cannot break the checkpoint being written."""
+    if threading.current_thread() is not threading.main_thread():  # signals reach the main thread only
+        yield
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def interrupt(signum: int, frame: Any) -> None:
+        for sig in previous:
+            signal.signal(sig, signal.SIG_IGN)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    if previous[signal.SIGINT] is signal.default_int_handler:
+        signal.signal(signal.SIGINT, interrupt)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def derive_seed(seed: int, *keys: int) -> int:

@@ -8,8 +8,10 @@ import csv
 import json
 import os
 import shlex
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -178,6 +180,46 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path: Path, monkeypa
     assert steps == sorted(steps) and steps[0] <= checkpoint["timesteps"]  # the first part's rows kept
     final_checkpoint = json.loads((out / "checkpoint" / "state.json").read_text())
     assert final_checkpoint["episodes"] == state["episodes"]  # what a larger budget continues from
+
+
+def _start_and_stop(argv: list[str], started: Path, signum: int = signal.SIGTERM) -> int:
+    """Start ``sb3-ctd ARGV`` in a background process (SIGINT ignored, as under ``nohup ... &``),
+    send ``signum`` once ``started`` exists, and return its exit status."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "sb3_ctd", *argv],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    deadline = time.monotonic() + 120
+    while not started.exists() and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    process.send_signal(signum)
+    _, err = process.communicate(timeout=120)
+    assert b"Traceback" not in err, err.decode()
+    return process.returncode
+
+
+def test_sigterm_stops_a_run_as_ctrl_c_does_and_it_resumes(tmp_path: Path):
+    out = tmp_path / "run"
+    argv = train_argv(out, episodes=100_000)
+    assert _start_and_stop(argv, out / "eval.csv") == 130
+    checkpoint = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert 6 <= checkpoint["episodes"] < 100_000 and not (out / "model.zip").exists()
+    argv[argv.index("--episodes") + 1] = str(checkpoint["episodes"] + 4)
+    assert main(argv) == 0
+    assert json.loads((out / "state.json").read_text())["episodes"] >= checkpoint["episodes"] + 4
+
+
+def test_sigterm_to_an_experiment_stops_its_workers_with_their_checkpoints(tmp_path: Path):
+    argv = [
+        "experiment", "layouts", "--only", "seed-3", "--algos", "iql", "--seeds", "2",
+        "--episodes", "100000", "--workers", "2", "--n-envs", "2", "--out", str(tmp_path),
+    ]  # fmt: skip
+    runs = [tmp_path / "dev" / "seed-3" / "iql" / f"seed_{seed}" for seed in (0, 1)]
+    assert _start_and_stop(argv, runs[1] / "eval.csv") == 130
+    for run in runs:
+        assert json.loads((run / "checkpoint" / "state.json").read_text())["episodes"] > 0
 
 
 def test_a_timestep_budget(tmp_path: Path):

@@ -37,11 +37,15 @@ def test_a_bad_layout_count_names_the_option(tmp_path):
         layouts.main([*TINY, "--layouts", "99", "--out", str(tmp_path)])
 
 
-def test_only_runs_the_named_layouts_in_the_given_order(tmp_path):
+def test_only_runs_the_named_layouts_in_the_given_order_and_a_rerun_keeps_them(tmp_path):
     args = [*TINY, "--algos", "iql", "--n-envs", "2", "--workers", "1", "--out", str(tmp_path)]
     data = layouts.main([*args, "--only", "seed-3", "mirrored"])
     assert list(data["layouts"]) == ["seed-3", "mirrored"]
     assert set(data["summary"]) == {"IQL@seed-3", "IQL@mirrored"}
+    model = tmp_path / "dev" / "seed-3" / "iql" / "seed_0" / "model.zip"
+    before = model.stat().st_mtime_ns
+    layouts.main([*args, "--only", "seed-3"])  # the layout's cells are recorded as lists, not tuples
+    assert model.stat().st_mtime_ns == before
 
 
 def test_an_unknown_layout_name_lists_the_split(tmp_path):

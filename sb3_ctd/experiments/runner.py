@@ -12,6 +12,7 @@ import argparse
 import csv
 import json
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Collection, Hashable, Iterable, Sequence
@@ -46,7 +47,7 @@ from sb3_ctd.settings import (
     parse_kwargs,
     setting_names,
 )
-from sb3_ctd.training import check_buildable, train_run
+from sb3_ctd.training import check_buildable, interrupt_on_signals, train_run
 
 #: Seconds between two status lines of a running experiment.
 STATUS_EVERY = 60.0
@@ -124,7 +125,20 @@ def _run_job(job: TrainJob, entry: tuple[str, AlgorithmSpec]) -> TrainResult:
     th.set_num_threads(1)  # one process per run on a small machine: threads only contend
     if entry[0] not in ALGORITHMS:  # registered by the caller, not by the package
         register_algorithm(*entry)
-    return train_run(job, echo=False)  # the run's own progress.log has its lines
+    with interrupt_on_signals():  # the pool's SIGTERM: checkpoint, then end
+        return train_run(job, echo=False)  # the run's own progress.log has its lines
+
+
+def _stop_workers(pool: ProcessPoolExecutor) -> None:
+    """SIGTERM to every worker still alive, so that each running run checkpoints and ends (after
+    Ctrl-C they have their own SIGINT; after a SIGTERM to this process alone they would not)."""
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list(getattr(pool, "_processes", {}).values()):
+        if process.is_alive():
+            os.kill(process.pid, signal.SIGTERM)
 
 
 def _entry(job: TrainJob) -> tuple[str, AlgorithmSpec]:
@@ -182,12 +196,16 @@ def run_jobs(
             the workers too: each running run checkpoints and ends) no queued run starts."""
             return {pool.submit(_run_job, job, _entry(job)): i for i, job in islice(queue, n)}
 
-        return status.collect(
-            submit(workers),
-            lambda pending: wait_futures(pending, timeout=STATUS_EVERY, return_when=FIRST_COMPLETED)[0],
-            lambda future: future.result(),
-            refill=submit,
-        )
+        try:
+            return status.collect(
+                submit(workers),
+                lambda pending: wait_futures(pending, timeout=STATUS_EVERY, return_when=FIRST_COMPLETED)[0],
+                lambda future: future.result(),
+                refill=submit,
+            )
+        except KeyboardInterrupt:
+            _stop_workers(pool)  # leaving the block waits for their checkpoints
+            raise
 
 
 class _Status:

@@ -75,9 +75,7 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
             model._rewards(batch, agent_index), batch.rewards + 0.5 * first_deliveries(delivered) * left
         )
     model.bonus_from_fastest = True  # on_booths: both agents start on their booths, step 0
-    th.testing.assert_close(
-        model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left
-    )
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left)
     assert model.maze.fastest_delivery_step == 0
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
     q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
