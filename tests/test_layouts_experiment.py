@@ -27,7 +27,9 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
     }
     assert -0.5 <= seed["test_greedy_return"] <= 1.0 and seed["episodes"] >= 4
     assert data["optimal_steps_to_booth"] == {"mirrored": 3, "far-booth": 6}
-    assert (tmp_path / "layouts_dev.png").exists() and (tmp_path / "layouts_dev_returns.png").exists()
+    for figure in ("layouts_dev.png", "layouts_dev_returns.png", "layouts_dev_runs.png"):
+        assert (tmp_path / figure).stat().st_size > 0
+    assert data["runs_figure"] == str(tmp_path / "layouts_dev_runs.png")
     run = tmp_path / "dev" / "far-booth" / "ctdul" / "seed_0" / "config.json"
     assert json.loads(run.read_text())["run"]["env_kwargs"]["config"]["booths"][0]["position"] == [6, 0]
 

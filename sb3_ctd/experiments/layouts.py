@@ -180,6 +180,39 @@ def plot_returns(summary: dict[str, dict[str, Any]], layouts_: Sequence[str], pa
     return plotting.save(fig, path)
 
 
+def plot_runs(jobs: Sequence[TrainJob], path: Path, title: str, columns: int = 4) -> Path:
+    """Every run's evaluations, one panel per layout: the greedy task return (solid) and the
+    greedy delivery fraction (dotted), a line per algorithm and seed (the first seed darker), a
+    run's line ending where it stopped; where a run fails, this is what its agents did."""
+    layouts_ = list(dict.fromkeys(job.label.split("@", 1)[1] for job in jobs))
+    fig, axes = plotting.figure(-(-len(layouts_) // columns), columns, (3.2, 2.2), sharey=True)
+    for ax in axes.ravel()[len(layouts_) :]:
+        ax.axis("off")
+    panels = dict(zip(layouts_, axes.ravel()))
+    for job in jobs:
+        algo, layout = job.label.split("@", 1)
+        rows = job.eval_rows()
+        if not rows:
+            continue
+        episodes = [r["episodes"] for r in rows]
+        colour = plotting.COLOURS.get(algo)
+        alpha = 1.0 if job.seed == 0 else 0.55
+        ax = panels[layout]
+        ax.plot(episodes, [r["mean_return"] for r in rows], color=colour, alpha=alpha, lw=1.2,
+                label=f"{algo} return" if job.seed == 0 else None)  # fmt: skip
+        ax.plot(episodes, [r.get("delivery_fraction", np.nan) for r in rows], color=colour, alpha=alpha,
+                lw=0.9, ls=":", label=f"{algo} delivery" if job.seed == 0 else None)  # fmt: skip
+    for layout, ax in panels.items():
+        ax.set_title(layout, fontsize=8)
+        ax.set_ylim(-0.55, 1.05)
+        ax.axhline(0.9, color="grey", lw=0.8, ls="--")
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    plotting.legend_below(fig, axes.ravel())
+    fig.suptitle(title)
+    return plotting.save(fig, path)
+
+
 def main(argv: Sequence[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     start = time.perf_counter()
@@ -191,12 +224,15 @@ def main(argv: Sequence[str] | None = None) -> dict:
     summary = summarize(jobs)
     title = figure_title(args, f"Layouts ({args.split}): greedy test return, {args.seeds} seed(s) each")
     figure = plot_returns(summary, names, args.out / f"layouts_{args.split}_returns.png", title)
+    runs_title = figure_title(args, f"Layouts ({args.split}): greedy evaluations of every run")
+    runs_figure = plot_runs(jobs, args.out / f"layouts_{args.split}_runs.png", runs_title)
     optimal = {n: Maze.from_config(c).optimal_steps_to_booth for n, c in configs.items()}
     data = {
         "split": args.split,
         "layouts": {n: c.to_dict() for n, c in configs.items()},
         "optimal_steps_to_booth": optimal,
         "family_figure": str(family),
+        "runs_figure": str(runs_figure),
         "summary": summary,
     }
     return write_results(args, argv, start, f"layouts_{args.split}", figure, data, jobs)
