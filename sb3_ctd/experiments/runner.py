@@ -132,11 +132,7 @@ def _run_job(job: TrainJob, entry: tuple[str, AlgorithmSpec]) -> TrainResult:
 def _stop_workers(pool: ProcessPoolExecutor) -> None:
     """SIGTERM to every worker still alive, so that each running run checkpoints and ends (after
     Ctrl-C they have their own SIGINT; after a SIGTERM to this process alone they would not)."""
-    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
-    if terminate is not None:
-        terminate()
-        return
-    for process in list(getattr(pool, "_processes", {}).values()):
+    for process in list(getattr(pool, "_processes", {}).values()):  # no public API before 3.14
         if process.is_alive():
             os.kill(process.pid, signal.SIGTERM)
 

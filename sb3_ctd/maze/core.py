@@ -269,7 +269,7 @@ class Maze:
         """Fewest sender actions from the start to any functional booth."""
         return min(self.steps_to_booths().values())
 
-    @property
+    @cached_property
     def fastest_delivery_step(self) -> int:
         """The earliest step (0-based) on which a hint can be delivered: both agents on their booths,
         the sender on its nearest reachable one (-1: no booth or the receiver's booth unreachable)."""
