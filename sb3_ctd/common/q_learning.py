@@ -19,7 +19,7 @@ import torch as th
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, observed_steps
 from sb3_ctd.common.cnet import CNetOutput
-from sb3_ctd.common.targets import lambda_returns, masked_mean, n_step_returns
+from sb3_ctd.common.targets import double_q_values, masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_positive, episodes_of
 from sb3_ctd.maze.core import AGENTS
 
@@ -76,26 +76,10 @@ class RecurrentQAlgorithm(RecurrentMultiAgentAlgorithm):
         The time limit counts as terminal: the limit is part of the task and the recurrent agents
         can count steps, so bootstrapping past it would value steps that cannot happen.
         """
-        return self._double_q_targets(batch, agent_index, q_online, target_outputs, self.n_steps)
-
-    def _double_q_targets(
-        self,
-        batch: EpisodeBatch,
-        agent_index: int,
-        q_online: th.Tensor,
-        target_q: th.Tensor,
-        n_steps: int,
-        lam: float | None = None,
-    ) -> th.Tensor:
-        """``n_steps`` double-Q targets of agent ``agent_index``'s :meth:`_rewards`, bootstrapped on
-        the target Q-values ``target_q`` of ``o_{t+1}`` at the online argmax; with ``lam`` Peng's
-        Q(lambda) returns (:func:`lambda_returns`) instead."""
-        best = q_online[:, 1:].argmax(-1, keepdim=True)
-        next_value = target_q.gather(-1, best).squeeze(-1)
-        rewards = self._rewards(batch, agent_index)
-        if lam is not None:
-            return lambda_returns(rewards, batch.dones, next_value, self.gamma, lam)
-        return n_step_returns(rewards, batch.dones, next_value, self.gamma, n_steps)
+        next_value = double_q_values(q_online, target_outputs)
+        return n_step_returns(
+            self._rewards(batch, agent_index), batch.dones, next_value, self.gamma, self.n_steps
+        )
 
     def _cached_target_outputs(self, buffer: EpisodeReplayBuffer, batch: EpisodeBatch, agent_index: int):
         """:meth:`_target_outputs`, computed once per stored episode and target copy."""

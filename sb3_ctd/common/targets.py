@@ -11,6 +11,16 @@ def masked_mean(values: th.Tensor, mask: th.Tensor) -> th.Tensor:
     return (values * mask).sum() / mask.sum().clamp_min(1.0)
 
 
+def double_q_values(q_online: th.Tensor, target_q: th.Tensor) -> th.Tensor:
+    """``Qhat(o_{t+1}, argmax_a Q(o_{t+1}, a))``, ``(B, T)``: the double-Q value of each next step.
+
+    ``q_online`` holds the online Q-values of ``o_0 .. o_T`` (``(B, T + 1, n_actions)``),
+    ``target_q`` the target network's of ``o_1 .. o_T`` (``(B, T, n_actions)``).
+    """
+    best = q_online[:, 1:].argmax(-1, keepdim=True)
+    return target_q.gather(-1, best).squeeze(-1)
+
+
 def n_step_returns(
     rewards: th.Tensor, dones: th.Tensor, next_values: th.Tensor, gamma: float, n_steps: int
 ) -> th.Tensor:

@@ -15,6 +15,7 @@ from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.common.exploration import linear_epsilon
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
+from sb3_ctd.common.targets import double_q_values, lambda_returns
 from sb3_ctd.common.validation import check_non_negative, check_probability
 from sb3_ctd.ctdl.ctdl import CTDL
 from sb3_ctd.dial.dial import DIALAlgorithm
@@ -56,7 +57,29 @@ REMOVED_OPTIONS: dict[str, Any] = {
     "final_learning_rate": None,
     "alpha": 0.0,
     "temperature": 0.1,
+    "iql_n_steps": 20,
+    "mirror_exits": False,
+    "utilization_gradient_steps": None,
 }
+
+#: The options of earlier versions that ``discovery_exploration`` holds, in its order.
+_DISCOVERY_EPS = ("discovery_initial_eps", "discovery_final_eps", "discovery_eps_decay")
+
+
+def _discovery_exploration(value: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+    """``discovery_exploration`` checked: None, or (initial, final) epsilons in [0, 1] and a decay >= 0."""
+    if value is None:
+        return None
+    if not isinstance(value, (tuple, list)) or len(value) != 3:
+        raise ValueError(
+            f"discovery_exploration must be None or (initial_eps, final_eps, decay), got {value!r}"
+        )
+    initial, final, decay = (float(v) for v in value)
+    check_probability(
+        **{"discovery_exploration's initial_eps": initial, "discovery_exploration's final_eps": final}
+    )
+    check_non_negative(**{"discovery_exploration's decay": decay})
+    return initial, final, decay
 
 
 class CTDUL(DIALAlgorithm, CTDL):
@@ -101,24 +124,18 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
         the paper's IQL + MI + DIAL ablation).
     :param dial: DIAL's updates and hints after the switch (False: the CTDL + IQL ablation).
-    :param iql_n_steps: length of the IQL targets' reward sums after the switch (20: Monte-Carlo
-        within an episode; shorter sums bootstrap on the cell a walk reaches instead of valuing it
-        by the exit the behaviour took).
-    :param iql_lambda: None: ``iql_n_steps`` targets; a number in [0, 1]: Peng's Q(lambda) targets
-        after the switch instead (1: Monte-Carlo, 0: one step), which value a walk by the cells it
-        reached as well as by the exit the behaviour took.
+    :param iql_lambda: the lambda in [0, 1] of Peng's Q(lambda) targets after the switch
+        (:func:`~sb3_ctd.common.targets.lambda_returns`; 1: the Monte-Carlo return within the
+        episode, 0: one-step targets). Below 1 a walk is valued by the cells it reached as well as
+        by the exit the behaviour took.
     :param delivery_bonus: the early-delivery bonus after the switch (0: none).
     :param bonus_from_fastest: the bonus shrinks from the maze's fastest possible delivery
         (:attr:`~sb3_ctd.maze.core.Maze.fastest_delivery_step`) instead of from the episode's start,
         so that the fastest delivery earns the whole bonus on every layout, a far booth included.
-    :param discovery_initial_eps: epsilon on top of OBL's Boltzmann play at the start of
-        discovery (0: Boltzmann play only, as in the paper), held for ``exploration_repeat``
-        steps: it helps the sender find a booth that is a long walk away.
-    :param discovery_final_eps: the floor of epsilon during discovery.
-    :param discovery_eps_decay: epsilon falls by this much per env step during discovery.
-    :param utilization_gradient_steps: gradient updates per ``train_freq`` finished episodes after
-        the switch (None: ``gradient_steps`` in both stages): a higher replay ratio for
-        utilization alone.
+    :param discovery_exploration: ``(initial_eps, final_eps, decay)``: epsilon on top of OBL's
+        Boltzmann play during discovery, falling by ``decay`` per env step after the random warm-up
+        to ``final_eps``; its actions are held for ``exploration_repeat`` steps. It helps the
+        sender find a booth that is a long walk away. None: Boltzmann play only, as in the paper.
     """
 
     #: Episodes between two checks of the automatic switch.
@@ -151,17 +168,12 @@ class CTDUL(DIALAlgorithm, CTDL):
         switch_patience: int = 3,
         discovery_targets: str = "obl",
         dial: bool = True,
-        iql_n_steps: int = 20,
-        iql_lambda: float | None = None,
+        iql_lambda: float = 1.0,
         delivery_bonus: float = 0.5,
         bonus_from_fastest: bool = False,
-        discovery_initial_eps: float = 0.0,
-        discovery_final_eps: float = 0.0,
-        discovery_eps_decay: float = 0.0,
-        utilization_gradient_steps: int | None = None,
+        discovery_exploration: tuple[float, float, float] | None = None,
         dial_buffer_size: int = 10_000,
         dial_batch_size: int = 32,
-        mirror_exits: bool = False,
         n_threads: int | None = 1,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -178,35 +190,22 @@ class CTDUL(DIALAlgorithm, CTDL):
         counts = [
             ("n_discovery_episodes", n_discovery_episodes, 0),
             ("switch_patience", switch_patience, 1),
-            ("iql_n_steps", iql_n_steps, 1),
         ]
-        if utilization_gradient_steps is not None:
-            counts.append(("utilization_gradient_steps", utilization_gradient_steps, 0))
         for name, value, minimum in counts:
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-        if iql_lambda is not None:
-            check_probability(iql_lambda=iql_lambda)
-        check_probability(
-            switch_threshold=switch_threshold,
-            discovery_initial_eps=discovery_initial_eps,
-            discovery_final_eps=discovery_final_eps,
-        )
-        check_non_negative(delivery_bonus=delivery_bonus, discovery_eps_decay=discovery_eps_decay)
+        check_probability(switch_threshold=switch_threshold, iql_lambda=iql_lambda)
+        check_non_negative(delivery_bonus=delivery_bonus)
+        self.discovery_exploration = _discovery_exploration(discovery_exploration)
         self.n_discovery_episodes = n_discovery_episodes
         self.switch = switch
         self.switch_threshold = float(switch_threshold)
         self.switch_patience = switch_patience
         self.discovery_targets = discovery_targets
         self.dial = bool(dial)
-        self.iql_n_steps = iql_n_steps
-        self.iql_lambda = None if iql_lambda is None else float(iql_lambda)
+        self.iql_lambda = float(iql_lambda)
         self.delivery_bonus = float(delivery_bonus)
         self.bonus_from_fastest = bool(bonus_from_fastest)
-        self.discovery_initial_eps = float(discovery_initial_eps)
-        self.discovery_final_eps = float(discovery_final_eps)
-        self.discovery_eps_decay = float(discovery_eps_decay)
-        self.utilization_gradient_steps = utilization_gradient_steps
         self.stage = DISCOVERY
         self.switch_episode: int | None = None
         self._switch_timestep = 0
@@ -232,7 +231,6 @@ class CTDUL(DIALAlgorithm, CTDL):
             kappa=kappa,
             dial_buffer_size=dial_buffer_size,
             dial_batch_size=dial_batch_size,
-            mirror_exits=mirror_exits,
             n_threads=n_threads,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -259,14 +257,23 @@ class CTDUL(DIALAlgorithm, CTDL):
 
     def _check_removed_options(self) -> None:
         """A model saved by an earlier version keeps loading if it was trained as this version
-        trains; one trained with an option this version no longer has is refused by name."""
+        trains, its folded options read into this version's; one trained with an option this
+        version no longer has is refused by name."""
+        saved = vars(self)
         for name, value in REMOVED_OPTIONS.items():
-            if name in vars(self) and vars(self)[name] != value:
+            if name in saved and saved[name] != value:
                 raise ValueError(
-                    f"this model was trained with {name}={vars(self)[name]!r}, an option this "
+                    f"this model was trained with {name}={saved[name]!r}, an option this "
                     f"version of CTDUL no longer has (it behaves as {name}={value!r}): load it with "
                     "the sb3-ctd version that saved it"
                 )
+        for name in ("iql_n_steps", "utilization_gradient_steps"):
+            saved.pop(name, None)
+        if "iql_lambda" in saved and saved["iql_lambda"] is None:  # iql_n_steps=20 targets: lambda 1
+            self.iql_lambda = 1.0
+        if all(name in saved for name in _DISCOVERY_EPS):
+            initial, final, decay = (saved.pop(name) for name in _DISCOVERY_EPS)
+            self.discovery_exploration = (initial, final, decay) if max(initial, final) > 0 else None
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_check_env"]
@@ -304,8 +311,6 @@ class CTDUL(DIALAlgorithm, CTDL):
         self._switch_timestep = self.num_timesteps
         self.policy.message_hints = self.dial_active
         self.policy.mi_in_q_values = False  # with MI value heads: the task head's Q from now on
-        if self.utilization_gradient_steps is not None:
-            self.gradient_steps = self.utilization_gradient_steps  # saved with the model
         for buffer in (self.replay_buffer, self.dial_replay_buffer):
             buffer.clear_cache()  # the cached target outputs were OBL's
         if getattr(self, "_logger", None) is not None:  # no logger before the first learn()
@@ -319,12 +324,9 @@ class CTDUL(DIALAlgorithm, CTDL):
         """During discovery the discovery epsilon (0 by default: OBL's Boltzmann play only),
         decaying after the random warm-up; after the switch, epsilon decays from the switch's."""
         if self.stage == DISCOVERY:
-            return linear_epsilon(
-                self.discovery_initial_eps,
-                self.discovery_final_eps,
-                self.discovery_eps_decay,
-                self._steps_after_warm_up,
-            )
+            if self.discovery_exploration is None:
+                return 0.0
+            return linear_epsilon(*self.discovery_exploration, self._steps_after_warm_up)
         steps = self.num_timesteps - self._switch_timestep
         return linear_epsilon(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_decay, steps
@@ -346,8 +348,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     ) -> th.Tensor:
         if self._fictitious_targets:
             return super()._td_targets(batch, agent_index, q_online, target_outputs)
-        return self._double_q_targets(
-            batch, agent_index, q_online, target_outputs, self.iql_n_steps, self.iql_lambda
+        next_value = double_q_values(q_online, target_outputs)
+        return lambda_returns(
+            self._rewards(batch, agent_index), batch.dones, next_value, self.gamma, self.iql_lambda
         )
 
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:

@@ -18,7 +18,7 @@ def test_ctdl_explores_by_default_until_its_epsilon_has_decayed_and_ctdul_keeps_
         model.num_timesteps = steps
         assert model.exploration_rate == pytest.approx(rate)
     ctdul = CTDUL("MlpLstmPolicy", spbmaze(), seed=0)
-    assert ctdul.learning_rate == 1e-4 and ctdul.discovery_initial_eps == 0.0
+    assert ctdul.learning_rate == 1e-4 and ctdul.discovery_exploration is None
     assert ctdul.current_learning_rate == 1e-4 and ctdul.final_learning_rate is None
 
 

@@ -1,4 +1,4 @@
-"""CTDUL: the two stages (the switch, its targets, rewards, exploration and replay ratio), the
+"""CTDUL: the two stages (the switch, its targets, rewards and exploration), the
 delivery bonus and the MI value heads dropped at the switch."""
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ from scripted_pairs import Pair
 
 from sb3_ctd import CTDUL
 from sb3_ctd.common.docs import init_parameters
-from sb3_ctd.common.targets import lambda_returns
-from sb3_ctd.ctdul.ctdul import delivery_bonuses, first_deliveries
+from sb3_ctd.common.targets import lambda_returns, n_step_returns
+from sb3_ctd.ctdul.ctdul import REMOVED_OPTIONS, delivery_bonuses, first_deliveries
 
 
 def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
@@ -127,9 +127,7 @@ def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utili
         seed=0,
         n_discovery_episodes=20,
         switch="fixed",
-        discovery_initial_eps=0.4,
-        discovery_final_eps=0.1,
-        discovery_eps_decay=1e-3,
+        discovery_exploration=(0.4, 0.1, 1e-3),
         **QUICK_DIAL,
     )
     assert model.exploration_rate == 0.4
@@ -150,8 +148,9 @@ def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utili
         {"discovery_targets": "qmix"},
         {"switch_threshold": 1.5},
         {"delivery_bonus": -1},
-        {"discovery_initial_eps": 1.5},
-        {"discovery_eps_decay": -1e-5},
+        {"discovery_exploration": (1.5, 0.0, 0.0)},
+        {"discovery_exploration": (0.4, 0.1, -1e-5)},
+        {"discovery_exploration": 0.4},
         {"iql_lambda": 1.2},
     ],
 )
@@ -191,13 +190,38 @@ def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(t
     assert not CTDUL.load(tmp_path / "ctdul.zip").policy.mi_in_q_values  # the stage's Q-values
 
 
-def test_ctdul_sets_its_utilization_replay_ratio_at_the_switch_and_keeps_it_when_reloaded(tmp_path):
-    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, utilization_gradient_steps=3, **QUICK_DIAL)
-    assert model.gradient_steps == 1
+def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp_path):
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_DIAL)
+    del model.discovery_exploration
+    vars(model).update(  # as version 0.1 saved it: n-step targets and three discovery epsilons
+        iql_n_steps=20,
+        iql_lambda=None,
+        utilization_gradient_steps=None,
+        discovery_initial_eps=0.4,
+        discovery_final_eps=0.05,
+        discovery_eps_decay=3.5e-5,
+    )
+    model.save(tmp_path / "old.zip")
+    loaded = CTDUL.load(tmp_path / "old.zip")
+    assert loaded.iql_lambda == 1.0 and loaded.discovery_exploration == (0.4, 0.05, 3.5e-5)
+    assert not hasattr(loaded, "iql_n_steps") and not hasattr(loaded, "discovery_initial_eps")
+    for name, value in (("iql_n_steps", 5), ("utilization_gradient_steps", 2), ("mirror_exits", True)):
+        setattr(model, name, value)
+        model.save(tmp_path / "other.zip")
+        with pytest.raises(ValueError, match=f"trained with {name}={value!r}"):
+            CTDUL.load(tmp_path / "other.zip")
+        setattr(model, name, REMOVED_OPTIONS[name])
+
+
+def test_lambda_one_targets_equal_the_monte_carlo_targets_of_earlier_versions():
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_DIAL)
+    model.learning_starts = 10**6
+    model.learn(200)
     model.start_utilization()
-    assert model.gradient_steps == 3
-    model.save(tmp_path / "ctdul.zip")
-    assert CTDUL.load(tmp_path / "ctdul.zip").gradient_steps == 3
-    for bad in (-1, 1.5, True):
-        with pytest.raises(ValueError, match="utilization_gradient_steps"):
-            CTDUL("MlpLstmPolicy", on_booths(), utilization_gradient_steps=bad, **QUICK_DIAL)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    q_online = th.randn(batch.rewards.shape[0], batch.rewards.shape[1] + 1, 7)
+    target_q = th.randn(*batch.rewards.shape, 7)
+    next_value = target_q.gather(-1, q_online[:, 1:].argmax(-1, keepdim=True)).squeeze(-1)
+    monte_carlo = n_step_returns(model._rewards(batch), batch.dones, next_value, model.gamma, 20)
+    got = model._td_targets(batch, 0, q_online, target_q)
+    th.testing.assert_close(got[batch.mask], monte_carlo[batch.mask])
