@@ -105,7 +105,8 @@ class CTDUL(DIALAlgorithm, CTDL):
     The constructor takes CTDUL's own parameters and those of its bases that it uses (documented
     below, after CTDUL's own); the rest of the base learners' are fixed: the paper's OBL
     temperature (0.1) and entropy factor (0), one learning rate throughout, DIAL's noise and
-    message scale.
+    message scale. DIAL's replay of delivered episodes has the main replay's capacity
+    (``buffer_size``) and batch size (``batch_size``).
 
     :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4).
     :param exploration_initial_eps: epsilon at the switch.
@@ -172,8 +173,6 @@ class CTDUL(DIALAlgorithm, CTDL):
         delivery_bonus: float = 0.5,
         bonus_from_fastest: bool = False,
         discovery_exploration: tuple[float, float, float] | None = None,
-        dial_buffer_size: int = 10_000,
-        dial_batch_size: int = 32,
         n_threads: int | None = 1,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -229,8 +228,8 @@ class CTDUL(DIALAlgorithm, CTDL):
             exploration_repeat=exploration_repeat,
             beta=beta,
             kappa=kappa,
-            dial_buffer_size=dial_buffer_size,
-            dial_batch_size=dial_batch_size,
+            dial_buffer_size=buffer_size,
+            dial_batch_size=batch_size,
             n_threads=n_threads,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

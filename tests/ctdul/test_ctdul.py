@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from helpers import QUICK_DIAL, on_booths, spbmaze
+from helpers import QUICK_CTDUL, on_booths, spbmaze
 from scripted_pairs import Pair
 
 from sb3_ctd import CTDUL
@@ -46,7 +46,7 @@ def test_first_deliveries():
 
 
 def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_path):
-    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=20, switch="fixed", **QUICK_DIAL)
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=20, switch="fixed", **QUICK_CTDUL)
     model.learn(150)
     assert model.stage == "discovery" and not model.policy.message_hints and model.exploration_rate == 0
     model.learn(600, reset_num_timesteps=False)
@@ -59,7 +59,7 @@ def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_p
 
 
 def test_ctdul_targets_and_rewards_change_with_the_stage():
-    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_DIAL)
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_CTDUL)
     model.learning_starts = 10**6
     model.learn(400)
     batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
@@ -90,13 +90,17 @@ def test_ctdul_takes_only_its_documented_parameters():
     params = init_parameters(CTDUL)
     assert "final_learning_rate" not in params and "temperature" not in params and "kwargs" not in params
     assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
-    with pytest.raises(TypeError, match="bonus_at_exit"):
-        CTDUL("MlpLstmPolicy", spbmaze(), bonus_at_exit=True)
+    assert len(params) <= 36  # the API budget: SB3's DQN takes 25
+    for removed in ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size"):
+        with pytest.raises(TypeError, match=removed):
+            CTDUL("MlpLstmPolicy", spbmaze(), **{removed: 1})
+    model = CTDUL("MlpLstmPolicy", spbmaze(), buffer_size=2000, batch_size=8)
+    assert (model.dial_buffer_size, model.dial_batch_size) == (2000, 8)  # DIAL's replay as the main one
 
 
 @pytest.mark.parametrize(("name", "value"), [("bonus_at_exit", True), ("utilization_beta", 0.05)])
 def test_a_model_trained_with_a_removed_option_is_refused_by_name(tmp_path, name, value):
-    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_DIAL)
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_CTDUL)
     setattr(model, name, value)  # as an earlier version saved it
     model.save(tmp_path / "old.zip")
     with pytest.raises(ValueError, match=f"trained with {name}={value!r}"):
@@ -110,7 +114,7 @@ def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
         seed=0,
         switch_patience=2,
         switch_threshold=0.5,
-        **QUICK_DIAL,
+        **QUICK_CTDUL,
     )
     model.switch_check_freq = 5  # a class attribute, here set on the model
     fractions = iter([0.6, 0.2, 0.7, 0.9])
@@ -128,7 +132,7 @@ def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utili
         n_discovery_episodes=20,
         switch="fixed",
         discovery_exploration=(0.4, 0.1, 1e-3),
-        **QUICK_DIAL,
+        **QUICK_CTDUL,
     )
     assert model.exploration_rate == 0.4
     model.learn(100)
@@ -166,7 +170,7 @@ def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(t
         seed=0,
         n_discovery_episodes=10**6,
         policy_kwargs={"mi_value_head": True},
-        **QUICK_DIAL,
+        **QUICK_CTDUL,
     )
     model.learning_starts = 10**6
     model.learn(400)
@@ -191,7 +195,7 @@ def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(t
 
 
 def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp_path):
-    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_DIAL)
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_CTDUL)
     del model.discovery_exploration
     vars(model).update(  # as version 0.1 saved it: n-step targets and three discovery epsilons
         iql_n_steps=20,
@@ -214,7 +218,7 @@ def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp
 
 
 def test_lambda_one_targets_equal_the_monte_carlo_targets_of_earlier_versions():
-    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_DIAL)
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_CTDUL)
     model.learning_starts = 10**6
     model.learn(200)
     model.start_utilization()
