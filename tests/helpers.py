@@ -32,10 +32,10 @@ TO_BOOTHS = [(RIGHT, LEFT), (RIGHT, LEFT), (RIGHT, NOOP)]
 ON_BOOTHS = PBMazeConfig.spbmaze(sender_start=(7, 1), receiver_start=(0, 1))
 #: small networks for the learners' quick runs
 TINY_NETS = {"lstm_hidden_size": 8, "hidden_size": 8}
-#: a short warm-up and small batches for DIAL's quick runs
-QUICK_DIAL = {"learning_starts": 50, "batch_size": 4, "dial_batch_size": 4}
-#: the same for CTDUL's (its DIAL replay takes the main replay's batch size)
+#: a short warm-up and small batches for CTDUL's quick runs (its DIAL replay takes the main batch size)
 QUICK_CTDUL = {"learning_starts": 50, "batch_size": 4}
+#: the same for DIAL's, whose DIAL batch is its own parameter
+QUICK_DIAL = {**QUICK_CTDUL, "dial_batch_size": 4}
 
 
 def spbmaze(**overrides: Any) -> gym.Env:
