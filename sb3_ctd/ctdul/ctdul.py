@@ -47,6 +47,31 @@ def delivery_bonuses(
     return bonus * first * left
 
 
+def listener_keys(receiver_obs: th.Tensor, n_cells: int) -> th.Tensor:
+    """``(..., T)`` long: for each step ``t``, the pair (the last token the receiver has been
+    shown up to ``o_{t+1}``, its cell in ``o_{t+1}``) as ``2 * cell + (token > 0)``; -1 on the
+    steps before any token was heard.
+
+    :param receiver_obs: ``(..., T + 1, obs_dim)`` receiver observations
+        (``[wall grid, booth grid, agent grid, token]``, :meth:`~sb3_ctd.maze.core.Maze.receiver_observation`).
+    :param n_cells: the cells of the receiver's room (each grid's size).
+    """
+    tokens = receiver_obs[..., -1]
+    cells = receiver_obs[..., 2 * n_cells : 3 * n_cells].argmax(-1)
+    steps = th.arange(tokens.shape[-1], device=tokens.device).expand_as(tokens)
+    last = th.cummax(th.where(tokens != 0, steps, 0), dim=-1).values
+    heard = tokens.gather(-1, last)[..., 1:]
+    keys = 2 * cells[..., 1:] + (heard > 0).long()
+    return th.where(heard != 0, keys, -1)
+
+
+def listener_bonuses(keys: th.Tensor, counts: th.Tensor, bonus: float) -> th.Tensor:
+    """``(..., T)`` float: ``bonus / sqrt(N)`` on each step with a key (:func:`listener_keys`),
+    ``N`` its count (at least 1); 0 on the steps before a token was heard."""
+    n = counts[keys.clamp_min(0)].clamp_min(1.0)
+    return th.where(keys >= 0, bonus / n.sqrt(), 0.0)
+
+
 #: Options of earlier versions that this one no longer has, with the value that behaves as this
 #: version does: a saved model with another value was trained differently and is refused.
 REMOVED_OPTIONS: dict[str, Any] = {
@@ -133,6 +158,11 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param bonus_from_fastest: the bonus shrinks from the maze's fastest possible delivery
         (:attr:`~sb3_ctd.maze.core.Maze.fastest_delivery_step`) instead of from the episode's start,
         so that the fastest delivery earns the whole bonus on every layout, a far booth included.
+    :param listener_bonus: a count-based exploration bonus for the receiver after the switch,
+        conditioned on the token it heard: each step after it has been shown a token is paid
+        ``listener_bonus / sqrt(N)``, ``N`` the times the receiver has stood on that cell after
+        that token since the switch (:func:`listener_bonuses`), so that it walks to the exits
+        after a token whose exit it has not yet found instead of waiting on its booth (0: none).
     :param discovery_exploration: ``(initial_eps, final_eps, decay)``: epsilon on top of OBL's
         Boltzmann play during discovery, falling by ``decay`` per env step after the random warm-up
         to ``final_eps``; its actions are held for ``exploration_repeat`` steps. It helps the
@@ -172,6 +202,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         iql_lambda: float = 1.0,
         delivery_bonus: float = 0.5,
         bonus_from_fastest: bool = False,
+        listener_bonus: float = 0.0,
         discovery_exploration: tuple[float, float, float] | None = None,
         n_threads: int | None = 1,
         stats_window_size: int = 100,
@@ -194,7 +225,7 @@ class CTDUL(DIALAlgorithm, CTDL):
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
         check_probability(switch_threshold=switch_threshold, iql_lambda=iql_lambda)
-        check_non_negative(delivery_bonus=delivery_bonus)
+        check_non_negative(delivery_bonus=delivery_bonus, listener_bonus=listener_bonus)
         self.discovery_exploration = _discovery_exploration(discovery_exploration)
         self.n_discovery_episodes = n_discovery_episodes
         self.switch = switch
@@ -205,6 +236,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.iql_lambda = float(iql_lambda)
         self.delivery_bonus = float(delivery_bonus)
         self.bonus_from_fastest = bool(bonus_from_fastest)
+        self.listener_bonus = float(listener_bonus)
+        self.listener_counts: np.ndarray | None = None
         self.stage = DISCOVERY
         self.switch_episode: int | None = None
         self._switch_timestep = 0
@@ -276,6 +309,15 @@ class CTDUL(DIALAlgorithm, CTDL):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_check_env"]
+
+    def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
+        super()._store_episode(episode)
+        if self.stage == UTILIZATION and self.listener_bonus > 0:
+            n_cells = self.maze.n_receiver_cells
+            if self.listener_counts is None:
+                self.listener_counts = np.zeros(2 * n_cells)
+            keys = listener_keys(th.as_tensor(episode[f"obs/{AGENTS[1]}"]), n_cells).numpy()
+            np.add.at(self.listener_counts, keys[keys >= 0], 1.0)
 
     def _on_episodes_finished(self, n_finished: int) -> None:
         super()._on_episodes_finished(n_finished)
@@ -359,6 +401,10 @@ class CTDUL(DIALAlgorithm, CTDL):
         delivered = batch.extras["message_delivered"] & batch.mask
         first_step = self.maze.fastest_delivery_step if self.bonus_from_fastest else 0
         bonus = delivery_bonuses(delivered, self.delivery_bonus, self.maze_config.episode_limit, first_step)
+        if agent_index == 1 and self.listener_counts is not None:
+            keys = listener_keys(batch.observations[AGENTS[1]], self.maze.n_receiver_cells)
+            counts = th.as_tensor(self.listener_counts, dtype=th.float32, device=keys.device)
+            bonus = bonus + listener_bonuses(keys, counts, self.listener_bonus) * batch.mask
         return batch.rewards + bonus
 
     def _mi_losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:

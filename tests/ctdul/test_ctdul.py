@@ -12,7 +12,13 @@ from scripted_pairs import Pair
 from sb3_ctd import CTDUL
 from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.common.targets import lambda_returns, n_step_returns
-from sb3_ctd.ctdul.ctdul import REMOVED_OPTIONS, delivery_bonuses, first_deliveries
+from sb3_ctd.ctdul.ctdul import (
+    REMOVED_OPTIONS,
+    delivery_bonuses,
+    first_deliveries,
+    listener_bonuses,
+    listener_keys,
+)
 
 
 def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
@@ -43,6 +49,45 @@ def test_the_fastest_delivery_step_is_where_a_scripted_pair_delivers():
 def test_first_deliveries():
     delivered = th.tensor([[False, True, True, False], [False, False, False, False]])
     assert first_deliveries(delivered).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
+
+
+def _receiver_obs(n_cells: int, cells: list[int], tokens: list[int]) -> th.Tensor:
+    obs = th.zeros(len(cells), 3 * n_cells + 1)
+    obs[th.arange(len(cells)), 2 * n_cells + th.tensor(cells)] = 1.0
+    obs[:, -1] = th.tensor(tokens, dtype=th.float32)
+    return obs
+
+
+def test_listener_keys_pair_the_last_heard_token_with_the_cell():
+    obs = _receiver_obs(4, cells=[0, 1, 1, 2, 3, 3], tokens=[0, 0, 1, 0, -1, 0])
+    # o_1: no token yet; o_2: +1 on cell 1; o_3: +1 remembered on cell 2; o_4, o_5: -1 on cell 3
+    assert listener_keys(obs, 4).tolist() == [-1, 3, 5, 6, 6]
+    assert listener_keys(th.stack([obs, obs]), 4).shape == (2, 5)  # batch-first
+    counts = th.zeros(8)
+    counts[3], counts[6] = 4.0, 100.0
+    paid = listener_bonuses(listener_keys(obs, 4), counts, 0.1)
+    th.testing.assert_close(paid, th.tensor([0.0, 0.05, 0.1, 0.01, 0.01]))  # 0.1 / sqrt(max(N, 1))
+
+
+def test_the_listener_bonus_counts_utilization_steps_and_pays_the_receiver_only():
+    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, listener_bonus=0.2, **QUICK_CTDUL)
+    model.learning_starts = 10**6
+    model.learn(100)
+    assert model.listener_counts is None  # discovery: nothing counted
+    model.start_utilization()
+    before = len(model.replay_buffer)
+    model.learn(400, reset_num_timesteps=False)
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    n_cells = model.maze.n_receiver_cells
+    keys = listener_keys(batch.observations["receiver"], n_cells)
+    counted = (keys >= 0) & batch.mask  # the steps of the stored episodes, not their padding
+    after_switch = keys[before:][counted[before:]].numpy()
+    assert model.listener_counts is not None and len(after_switch) > 0
+    np.testing.assert_array_equal(model.listener_counts, np.bincount(after_switch, minlength=2 * n_cells))
+    paid = model._rewards(batch, 1) - model._rewards(batch, 0)
+    counts = th.as_tensor(model.listener_counts, dtype=th.float32)
+    th.testing.assert_close(paid, listener_bonuses(keys, counts, 0.2) * batch.mask)
+    assert paid.max() > 0 and (paid[keys < 0] == 0).all()
 
 
 def test_ctdul_switches_after_its_fixed_discovery_and_resumes_in_its_stage(tmp_path):
@@ -152,6 +197,7 @@ def test_ctdul_discovery_epsilon_decays_after_the_warm_up_and_gives_way_to_utili
         {"discovery_targets": "qmix"},
         {"switch_threshold": 1.5},
         {"delivery_bonus": -1},
+        {"listener_bonus": -0.1},
         {"discovery_exploration": (1.5, 0.0, 0.0)},
         {"discovery_exploration": (0.4, 0.1, -1e-5)},
         {"discovery_exploration": 0.4},
