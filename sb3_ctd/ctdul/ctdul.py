@@ -52,8 +52,8 @@ def listener_keys(receiver_obs: th.Tensor, n_cells: int) -> th.Tensor:
     shown up to ``o_{t+1}``, its cell in ``o_{t+1}``) as ``2 * cell + (token > 0)``; -1 on the
     steps before any token was heard.
 
-    :param receiver_obs: ``(..., T + 1, obs_dim)`` receiver observations
-        (``[wall grid, booth grid, agent grid, token]``, :meth:`~sb3_ctd.maze.core.Maze.receiver_observation`).
+    :param receiver_obs: ``(..., T + 1, obs_dim)`` receiver observations, ``[wall grid, booth
+        grid, agent grid, token]`` (:meth:`~sb3_ctd.maze.core.Maze.receiver_observation`).
     :param n_cells: the cells of the receiver's room (each grid's size).
     """
     tokens = receiver_obs[..., -1]
