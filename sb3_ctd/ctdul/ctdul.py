@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -117,7 +118,9 @@ class CTDUL(DIALAlgorithm, CTDL):
        episodes with a delivered message.
     2. **Utilization**: independent Q-learning (double-Q targets, epsilon-greedy play) plus DIAL's
        updates and discretised hints, so that a protocol can form; the reward is the task's plus
-       the early-delivery bonus (:func:`delivery_bonuses`).
+       the early-delivery bonus (:func:`delivery_bonuses`, counted from the maze's fastest
+       possible delivery, so that the fastest delivery earns the whole bonus on every layout, a far
+       booth included).
 
     The paper leaves the switch, the reward after it and the exploration unstated; each is a
     parameter here. ``switch="auto"`` (beyond the paper, which names a fixed switch as its
@@ -155,9 +158,6 @@ class CTDUL(DIALAlgorithm, CTDL):
         episode, 0: one-step targets). Below 1 a walk is valued by the cells it reached as well as
         by the exit the behaviour took.
     :param delivery_bonus: the early-delivery bonus after the switch (0: none).
-    :param bonus_from_fastest: the bonus shrinks from the maze's fastest possible delivery
-        (:attr:`~sb3_ctd.maze.core.Maze.fastest_delivery_step`) instead of from the episode's start,
-        so that the fastest delivery earns the whole bonus on every layout, a far booth included.
     :param listener_bonus: a count-based exploration bonus for the receiver after the switch,
         conditioned on the token it heard: each step after it has been shown a token is paid
         ``listener_bonus / sqrt(N)``, ``N`` the times the receiver has stood on that cell after
@@ -199,9 +199,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         switch_patience: int = 3,
         discovery_targets: str = "obl",
         dial: bool = True,
-        iql_lambda: float = 1.0,
+        iql_lambda: float = 0.8,
         delivery_bonus: float = 0.5,
-        bonus_from_fastest: bool = False,
         listener_bonus: float = 0.0,
         discovery_exploration: tuple[float, float, float] | None = None,
         n_threads: int | None = 1,
@@ -235,7 +234,6 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.dial = bool(dial)
         self.iql_lambda = float(iql_lambda)
         self.delivery_bonus = float(delivery_bonus)
-        self.bonus_from_fastest = bool(bonus_from_fastest)
         self.listener_bonus = float(listener_bonus)
         self.listener_counts: np.ndarray | None = None
         self.stage = DISCOVERY
@@ -299,10 +297,18 @@ class CTDUL(DIALAlgorithm, CTDL):
                     f"version of CTDUL no longer has (it behaves as {name}={value!r}): load it with "
                     "the sb3-ctd version that saved it"
                 )
+        if "iql_n_steps" in saved and saved.get("iql_lambda") is None:  # 20-step targets: lambda 1
+            self.iql_lambda = 1.0
         for name in ("iql_n_steps", "utilization_gradient_steps"):
             saved.pop(name, None)
-        if "iql_lambda" in saved and saved["iql_lambda"] is None:  # iql_n_steps=20 targets: lambda 1
-            self.iql_lambda = 1.0
+        if saved.pop("bonus_from_fastest", True) is False:
+            warnings.warn(
+                "this model was trained with bonus_from_fastest=False (the delivery bonus counted from "
+                "the episode's start); this version counts it from the maze's fastest delivery: the "
+                "model plays as it was saved, and further training pays this version's bonus",
+                UserWarning,
+                stacklevel=2,
+            )
         if all(name in saved for name in _DISCOVERY_EPS):
             initial, final, decay = (saved.pop(name) for name in _DISCOVERY_EPS)
             self.discovery_exploration = (initial, final, decay) if max(initial, final) > 0 else None
@@ -399,8 +405,9 @@ class CTDUL(DIALAlgorithm, CTDL):
             return super()._rewards(batch, agent_index)
         assert self.maze_config is not None  # set up with the model
         delivered = batch.extras["message_delivered"] & batch.mask
-        first_step = self.maze.fastest_delivery_step if self.bonus_from_fastest else 0
-        bonus = delivery_bonuses(delivered, self.delivery_bonus, self.maze_config.episode_limit, first_step)
+        bonus = delivery_bonuses(
+            delivered, self.delivery_bonus, self.maze_config.episode_limit, self.maze.fastest_delivery_step
+        )
         if agent_index == 1 and self.listener_counts is not None:
             keys = listener_keys(batch.observations[AGENTS[1]], self.maze.n_receiver_cells)
             counts = th.as_tensor(self.listener_counts, dtype=th.float32, device=keys.device)

@@ -119,9 +119,11 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
         th.testing.assert_close(
             model._rewards(batch, agent_index), batch.rewards + 0.5 * first_deliveries(delivered) * left
         )
-    model.bonus_from_fastest = True  # on_booths: both agents start on their booths, step 0
-    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * left)
-    assert model.maze.fastest_delivery_step == 0
+    assert model.maze.fastest_delivery_step == 0  # on_booths: both agents start on their booths
+    model.maze.__dict__["fastest_delivery_step"] = 2  # as on a maze whose booths are 2 steps away
+    from_fastest = 1 - (th.arange(batch.rewards.shape[1]) - 2).clamp_min(0) / 18
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * from_fastest)
+    del model.maze.__dict__["fastest_delivery_step"]
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
     q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
     target_q = th.randn(*batch.rewards.shape, 7)
@@ -136,7 +138,7 @@ def test_ctdul_takes_only_its_documented_parameters():
     assert "final_learning_rate" not in params and "temperature" not in params and "kwargs" not in params
     assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
     assert len(params) <= 36  # the API budget: SB3's DQN takes 25
-    for removed in ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size"):
+    for removed in ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size", "bonus_from_fastest"):
         with pytest.raises(TypeError, match=removed):
             CTDUL("MlpLstmPolicy", spbmaze(), **{removed: 1})
     model = CTDUL("MlpLstmPolicy", spbmaze(), buffer_size=2000, batch_size=8)
@@ -255,6 +257,12 @@ def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp
     loaded = CTDUL.load(tmp_path / "old.zip")
     assert loaded.iql_lambda == 1.0 and loaded.discovery_exploration == (0.4, 0.05, 3.5e-5)
     assert not hasattr(loaded, "iql_n_steps") and not hasattr(loaded, "discovery_initial_eps")
+    model.bonus_from_fastest = False  # the default of the version before the bonus counted from the fastest
+    model.save(tmp_path / "from_start.zip")
+    with pytest.warns(UserWarning, match="trained with bonus_from_fastest=False"):
+        loaded = CTDUL.load(tmp_path / "from_start.zip")
+    assert not hasattr(loaded, "bonus_from_fastest")
+    del model.bonus_from_fastest
     for name, value in (("iql_n_steps", 5), ("utilization_gradient_steps", 2), ("mirror_exits", True)):
         setattr(model, name, value)
         model.save(tmp_path / "other.zip")
@@ -264,7 +272,9 @@ def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp
 
 
 def test_lambda_one_targets_equal_the_monte_carlo_targets_of_earlier_versions():
-    model = CTDUL("MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, **QUICK_CTDUL)
+    model = CTDUL(
+        "MlpLstmPolicy", on_booths(), seed=0, n_discovery_episodes=10**6, iql_lambda=1.0, **QUICK_CTDUL
+    )
     model.learning_starts = 10**6
     model.learn(200)
     model.start_utilization()
