@@ -4,8 +4,8 @@ CTDUL with its class defaults on SPBMaze, seed 0, 8 envs, solves the task within
 episodes (the ``ctu`` experiment's budget): every 100 episodes the greedy policy plays 100
 evaluation episodes, and training stops at the first evaluation whose mean task return reaches 0.95.
 A receiver that cannot read the goal earns 0.25 at best (random guessing between the exits); 0.95
-needs the hint delivered and the exit it names taken in nearly every episode. ``docs/results.md``
-has seed 0 solved from 4 800 episodes.
+needs the hint delivered and the exit it names taken in nearly every episode. With this version's
+defaults, ``sb3-ctd experiment ctu`` had seed 0 solved from 5 600 episodes (``docs/algorithms/ctdul.md``).
 """
 
 from __future__ import annotations
