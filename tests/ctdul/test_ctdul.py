@@ -122,7 +122,8 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     assert model.maze.fastest_delivery_step == 0  # on_booths: both agents start on their booths
     model.maze.__dict__["fastest_delivery_step"] = 2  # as on a maze whose booths are 2 steps away
     from_fastest = 1 - (th.arange(batch.rewards.shape[1]) - 2).clamp_min(0) / 18
-    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_deliveries(delivered) * from_fastest)
+    paid = batch.rewards + 0.5 * first_deliveries(delivered) * from_fastest
+    th.testing.assert_close(model._rewards(batch), paid)
     del model.maze.__dict__["fastest_delivery_step"]
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
     q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
