@@ -201,7 +201,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         dial: bool = True,
         iql_lambda: float = 0.8,
         delivery_bonus: float = 0.5,
-        listener_bonus: float = 0.0,
+        listener_bonus: float = 0.1,
         discovery_exploration: tuple[float, float, float] | None = None,
         n_threads: int | None = 1,
         stats_window_size: int = 100,
@@ -290,6 +290,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         trains, its folded options read into this version's; one trained with an option this
         version no longer has is refused by name."""
         saved = vars(self)
+        if "iql_n_steps" in saved or "bonus_from_fastest" in saved:  # saved before the listener bonus
+            self.listener_bonus = 0.0
         for name, value in REMOVED_OPTIONS.items():
             if name in saved and saved[name] != value:
                 raise ValueError(

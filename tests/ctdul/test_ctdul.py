@@ -258,11 +258,14 @@ def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp
     loaded = CTDUL.load(tmp_path / "old.zip")
     assert loaded.iql_lambda == 1.0 and loaded.discovery_exploration == (0.4, 0.05, 3.5e-5)
     assert not hasattr(loaded, "iql_n_steps") and not hasattr(loaded, "discovery_initial_eps")
+    assert loaded.listener_bonus == 0.0  # trained without it, it goes on without it
     model.bonus_from_fastest = False  # the default of the version before the bonus counted from the fastest
     model.save(tmp_path / "from_start.zip")
     with pytest.warns(UserWarning, match="trained with bonus_from_fastest=False"):
         loaded = CTDUL.load(tmp_path / "from_start.zip")
-    assert not hasattr(loaded, "bonus_from_fastest")
+    assert not hasattr(loaded, "bonus_from_fastest") and loaded.listener_bonus == 0.0
+    CTDUL("MlpLstmPolicy", spbmaze(), seed=0, listener_bonus=0.3, **QUICK_CTDUL).save(tmp_path / "new.zip")
+    assert CTDUL.load(tmp_path / "new.zip").listener_bonus == 0.3  # this version's model keeps its own
     del model.bonus_from_fastest
     for name, value in (("iql_n_steps", 5), ("utilization_gradient_steps", 2), ("mirror_exits", True)):
         setattr(model, name, value)
