@@ -5,7 +5,7 @@
 1. Trains CTDUL from scratch (``OUT/ctdul/``: the model, its evaluations, TensorBoard logs) and
    draws its learning curve, ``OUT/ctdul_curve.png``: CTDL until the sender hints from its booth
    while the receiver waits on its own (discovery), then IQL + DIAL until they agree on what the
-   hints mean (utilization). With the defaults, seed 0 solves the maze from episode 4 800;
+   hints mean (utilization). With the defaults, seed 0 solves the maze from episode 7 200;
    running the command again resumes the run, a larger ``--episodes`` continues it.
 2. Evaluates the trained policy greedily (the token -> exit table over 100 episodes) and replays
    one episode per goal, printed as text and saved as ``OUT/ctdul_episode_up.png`` /
@@ -13,9 +13,9 @@
    as such, and the CTDUL policy shipped with the package is replayed instead.
 3. Saves a random episode (``OUT/episode.png``) and the paper's MI heat map (``OUT/heatmap/``).
 
-The shipped policy is seed 0 of ``sb3-ctd experiment ctu``: CTDUL's defaults, 20 000 episodes
-(10 minutes on 2 cores beside one other run; greedy return 1.0 from episode 4 800). To retrain it
-and export its policy::
+The shipped policy is seed 0 of ``sb3-ctd experiment ctu`` with an earlier version's CTDUL
+defaults, 20 000 episodes (greedy return 1.0 from episode 4 800). To train seed 0 with this
+version's defaults and export its policy::
 
     sb3-ctd experiment ctu --algos CTDUL --seeds 1 --episodes 20000 --out runs/ctu
     python -c "from sb3_ctd import CTDUL; model = CTDUL.load('runs/ctu/ctdul/seed_0/model.zip'); \\
