@@ -12,13 +12,8 @@ from scripted_pairs import Pair
 from sb3_ctd import CTDUL
 from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.common.targets import lambda_returns, n_step_returns
-from sb3_ctd.ctdul.ctdul import (
-    REMOVED_OPTIONS,
-    delivery_bonuses,
-    first_deliveries,
-    listener_bonuses,
-    listener_keys,
-)
+from sb3_ctd.ctdul.ctdul import REMOVED_OPTIONS
+from sb3_ctd.ctdul.rewards import delivery_bonuses, first_deliveries, listener_bonuses, listener_keys
 
 
 def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
