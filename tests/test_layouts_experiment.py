@@ -15,6 +15,7 @@ TINY = ["--quick", "--seeds", "1", "--episodes", "4", "--eval-freq", "2", "--eva
 def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(tmp_path):
     layouts.main([*TINY, "--layouts", "2", "--n-envs", "2", "--workers", "1", "--out", str(tmp_path)])
     data = json.loads((tmp_path / "layouts_dev.json").read_text())
+    assert data["command"].startswith("sb3-ctd experiment layouts --quick --seeds 1")
     assert set(data["summary"]) == {"CTDUL@mirrored", "CTDUL@far-booth", "IQL@mirrored", "IQL@far-booth"}
     seed = data["summary"]["CTDUL@far-booth"]["0"]
     assert set(seed) == {

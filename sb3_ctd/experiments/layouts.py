@@ -235,7 +235,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "runs_figure": str(runs_figure),
         "summary": summary,
     }
-    return write_results(args, argv, start, f"layouts_{args.split}", figure, data, jobs)
+    return write_results(args, argv, start, f"layouts_{args.split}", figure, data, jobs, command="layouts")
 
 
 if __name__ == "__main__":

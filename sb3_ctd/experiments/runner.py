@@ -350,15 +350,15 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 def experiment_record(
-    args: argparse.Namespace, argv: Sequence[str] | None, wall_time: float, name: str
+    args: argparse.Namespace, argv: Sequence[str] | None, wall_time: float, command: str
 ) -> dict[str, Any]:
-    """What every result file records: the command (``name`` is the experiment's), whether it was
+    """What every result file records: the command (``command``: the subcommand), whether it was
     a ``--quick`` smoke run, the seeds, the package version and the wall time."""
     from sb3_ctd import __version__
 
     words = argv if argv is not None else sys.argv[1:]
     return {
-        "command": " ".join(["sb3-ctd", "experiment", name.replace("_", "-"), *words]),
+        "command": " ".join(["sb3-ctd", "experiment", command.replace("_", "-"), *words]),
         "quick": args.quick,
         "seeds": list(range(args.seeds)),
         "episodes": args.episodes,
@@ -388,10 +388,11 @@ def write_results(
     figure: Path,
     data: dict[str, Any],
     jobs: Sequence[TrainJob] = (),
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Write ``OUT/<name>.json`` (the record of the command, its ``jobs``' :func:`trial_time`,
-    then ``data``) beside the figure."""
-    record = experiment_record(args, argv, time.perf_counter() - start, name)
+    then ``data``) beside the figure; ``command`` is the subcommand where it is not ``name``."""
+    record = experiment_record(args, argv, time.perf_counter() - start, command or name)
     result = {**record, **({"trial_time": trial_time(jobs)} if jobs else {}), **data}
     path = args.out / f"{name}.json"
     write_json(path, result)
