@@ -25,6 +25,7 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
         "solved_from_episode",
         "test_greedy_return",
         "test_sampled_return",
+        "ending",
     }
     assert -0.5 <= seed["test_greedy_return"] <= 1.0 and seed["episodes"] >= 4
     assert data["optimal_steps_to_booth"] == {"mirrored": 3, "far-booth": 6}
@@ -54,3 +55,34 @@ def test_only_runs_the_named_layouts_in_the_given_order_and_a_rerun_keeps_them(t
 def test_an_unknown_layout_name_lists_the_split(tmp_path):
     with pytest.raises(SettingsError, match="no layout seed-1000 in the dev split"):
         layouts.main([*TINY, "--only", "seed-1000", "--out", str(tmp_path)])
+
+
+def _evaluation(ret: float, delivered: float, exits: dict[str, float]) -> dict[str, float]:
+    row = {"episodes": 100.0, "mean_return": ret, "delivery_fraction": delivered}
+    for token in ("-1", "+1"):
+        for goal in ("up", "down"):
+            row[f"token_exit/{token}/{goal}"] = exits.get(f"{token}/{goal}", 0.0)
+    return row
+
+
+@pytest.mark.parametrize(
+    ("rows", "expected"),
+    [
+        ([], None),
+        ([_evaluation(1.0, 0.4, {"+1/up": 9})] * 5, "solved"),
+        ([_evaluation(0.0, 1.0, {})] + [_evaluation(0.0, 0.2, {"+1/up": 9})] * 5, "no delivery"),
+        ([_evaluation(0.0, 1.0, {})] * 5, "no exit after a token"),
+        ([_evaluation(0.5, 1.0, {"-1/down": 6})] * 5, "one token understood"),
+        ([_evaluation(0.5, 1, {"-1/up": 3})] * 4 + [_evaluation(0.5, 1, {"+1/up": 1})], "both tokens used"),
+    ],
+)
+def test_ending_reads_what_the_agents_do_in_the_last_evaluations(rows, expected):
+    assert layouts.ending(rows) == expected
+
+
+def test_ending_reads_only_the_last_evaluations():
+    early = [_evaluation(0.5, 1.0, {"-1/up": 5, "+1/down": 5})] * 3
+    late = [_evaluation(0.5, 1.0, {"-1/up": 5})] * layouts.ENDING_EVALUATIONS
+    assert layouts.ending(early + late) == "one token understood"
+    assert layouts.ending(early + late[:2]) == "both tokens used"
+    assert layouts.ending([_evaluation(1.0, 1.0, {})] * 3 + late) == "one token understood"

@@ -4,8 +4,8 @@ Every layout of a split of the package's family (:func:`sb3_ctd.envs.layouts`: `
 defaults on, ``test`` to report on), CTDUL and IQL (the reference without cheap talk discovery;
 ``--algos`` adds others, e.g. the no-MI ablation ``obl_dial`` or IQL + DIAL ``dial``), the same
 budget and stop rule for every run. Writes the family's figure, a figure of the test returns, and
-per layout and seed: the discovery episode, CTDUL's switch, the solved-from episode and the greedy
-task return on 200 test episodes.
+per layout and seed: the discovery episode, CTDUL's switch, the solved-from episode, the greedy
+task return on 200 test episodes and how the run ends (what its agents do).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from sb3_ctd.experiments.runner import (
     write_results,
 )
 from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import Maze
+from sb3_ctd.maze.core import GOAL_NAMES, Maze
 from sb3_ctd.maze.layouts import SPLITS, layout_facts, layout_names, layouts
 from sb3_ctd.registry import algorithms as registry
 from sb3_ctd.settings import FIELD, SettingsError
@@ -43,6 +43,8 @@ PRESET = presets.load("layouts")
 #: A run has discovered the channel at its first evaluation with the channel live this share of
 #: the episode's steps or more.
 LIVE_AT_LEAST = 0.5
+#: :func:`ending` reads a run's last this many evaluations.
+ENDING_EVALUATIONS = 5
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -113,8 +115,30 @@ def discovery_episode(rows: Sequence[dict[str, float]]) -> float | None:
     return next((r["episodes"] for r in rows if r.get("channel_live_fraction", 0.0) >= LIVE_AT_LEAST), None)
 
 
+def ending(rows: Sequence[dict[str, float]], last: int = ENDING_EVALUATIONS) -> str | None:
+    """How a run's ``last`` evaluations end, what its agents do: ``"solved"`` (a greedy return of
+    0.9 or more on average, however the agents get it), else ``"no delivery"`` (a message
+    delivered in fewer than half the episodes: no discovery, or the agents stopped meeting),
+    ``"no exit after a token"`` (the receiver never leaves after hearing one), ``"one token
+    understood"`` (it leaves after one of the two tokens only: the receiver's stall) or ``"both
+    tokens used"``; None without evaluations."""
+    if not rows:
+        return None
+    tail = rows[-last:]
+    if np.mean([r["mean_return"] for r in tail]) >= 0.9:
+        return "solved"
+    if np.nanmean([r.get("delivery_fraction", np.nan) for r in tail]) < 0.5:
+        return "no delivery"
+    exits = [
+        np.nansum([r.get(f"token_exit/{token}/{goal}", np.nan) for r in tail for goal in GOAL_NAMES])
+        for token in ("-1", "+1")
+    ]
+    return ("no exit after a token", "one token understood", "both tokens used")[sum(e > 0 for e in exits)]
+
+
 def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
-    """Per run label (``ALGO@LAYOUT``) and seed: discovery, switch, solved-from, test returns."""
+    """Per run label (``ALGO@LAYOUT``) and seed: discovery, switch, solved-from, test returns and
+    how the run ends (:func:`ending`)."""
     summary: dict[str, dict[str, Any]] = {}
     for job in jobs:
         rows = job.eval_rows()
@@ -128,6 +152,7 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
             ),
             "test_greedy_return": greedy,
             "test_sampled_return": sampled,
+            "ending": ending(rows),
         }
     return summary
 
