@@ -21,7 +21,7 @@ import numpy as np
 from sb3_ctd.envs import PBMazeEnv
 from sb3_ctd.envs.render import render_rgb_array
 from sb3_ctd.experiments import plotting, presets
-from sb3_ctd.experiments.ctu import solved_from, switch_episode, test_returns
+from sb3_ctd.experiments.ctu import SOLVED, SOLVED_RUN, solved_from, switch_episode, test_returns
 from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
@@ -43,8 +43,8 @@ PRESET = presets.load("layouts")
 #: A run has discovered the channel at its first evaluation with the channel live this share of
 #: the episode's steps or more.
 LIVE_AT_LEAST = 0.5
-#: :func:`ending` reads a run's last this many evaluations.
-ENDING_EVALUATIONS = 5
+#: :func:`ending` reads a run's last this many evaluations, as many as a solved run must hold.
+ENDING_EVALUATIONS = SOLVED_RUN
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,21 +117,22 @@ def discovery_episode(rows: Sequence[dict[str, float]]) -> float | None:
 
 def ending(rows: Sequence[dict[str, float]], last: int = ENDING_EVALUATIONS) -> str | None:
     """How a run's ``last`` evaluations end, what its agents do: ``"solved"`` (a greedy return of
-    0.9 or more on average, however the agents get it), else ``"no delivery"`` (a message
-    delivered in fewer than half the episodes: no discovery, or the agents stopped meeting),
+    :data:`~sb3_ctd.experiments.ctu.SOLVED` or more on average, however the agents get it), else
+    ``"no delivery"`` (a message delivered in fewer than half the episodes: no discovery, or the
+    agents stopped meeting),
     ``"no exit after a token"`` (the receiver never leaves after hearing one), ``"one token
     understood"`` (it leaves after one of the two tokens only: the receiver's stall) or ``"both
     tokens used"``; None without evaluations."""
     if not rows:
         return None
     tail = rows[-last:]
-    if np.mean([r["mean_return"] for r in tail]) >= 0.9:
+    if np.mean([r["mean_return"] for r in tail]) >= SOLVED:
         return "solved"
     if np.nanmean([r.get("delivery_fraction", np.nan) for r in tail]) < 0.5:
         return "no delivery"
     exits = [
-        np.nansum([r.get(f"token_exit/{token}/{goal}", np.nan) for r in tail for goal in GOAL_NAMES])
-        for token in ("-1", "+1")
+        np.nansum([r.get(f"token_exit/{token:+d}/{goal}", np.nan) for r in tail for goal in GOAL_NAMES])
+        for token in (-1, 1)
     ]
     return ("no exit after a token", "one token understood", "both tokens used")[sum(e > 0 for e in exits)]
 
