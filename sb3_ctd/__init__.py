@@ -26,8 +26,8 @@ from sb3_ctd.maze.mi import mi_heatmap, mutual_information
 from sb3_ctd.obl import OBL
 from sb3_ctd.qmix import QMIX
 from sb3_ctd.si import SI
+from sb3_ctd.version import __version__
 
-__version__ = "0.1.0"
 
 
 def _register() -> None:

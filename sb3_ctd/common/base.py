@@ -2,7 +2,7 @@
 
 :class:`RecurrentMultiAgentAlgorithm` adds to the episode loop
 (:class:`~sb3_ctd.common.rollout.EpisodeRolloutAlgorithm`) the C-Net policy, the maze the learner
-simulates, the buffer its updates sample (:meth:`_make_episode_buffer`: a replay in the
+reads (the env's channel protocol, :mod:`sb3_ctd.channel.protocol`), the buffer its updates sample (:meth:`_make_episode_buffer`: a replay in the
 Q-learners, :class:`~sb3_ctd.common.q_learning.RecurrentQAlgorithm`; an on-policy batch in MAA2C)
 and the update. Each gradient update is one *joint* update of all agents: every agent's online
 network is unrolled over the sampled episodes first, then one loss hook sees all of their outputs
@@ -15,14 +15,18 @@ clipping and the target copies cover every module the policy lists in
 
 from __future__ import annotations
 
+import dataclasses
 from collections import defaultdict, deque
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.base_class import maybe_make_env
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_ctd.channel.protocol import AGENTS, ChannelProtocol, channel_of
 
 from sb3_ctd.common.buffers import (
     EpisodeBatch,
@@ -36,19 +40,22 @@ from sb3_ctd.common.exploration import HeldExploration
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.common.rollout import EpisodeRolloutAlgorithm
 from sb3_ctd.common.validation import check_learner_arguments
-from sb3_ctd.envs.pbmaze import maze_config
-from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import AGENTS, Maze
+from sb3_ctd.version import __version__
 
 SelfAlgorithm = TypeVar("SelfAlgorithm", bound="RecurrentMultiAgentAlgorithm")
 
 
 class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
-    """Recurrent learning for the PBMaze agents: whole episodes collected in lockstep, target
-    networks and one joint update of all agents.
+    """Recurrent learning for the two agents of a cheap-talk env: whole episodes collected in
+    lockstep, target networks and one joint update of all agents.
+
+    The learner reads the env through its channel protocol only (:attr:`channel`); a learner that
+    needs one of the protocol's capabilities (:attr:`required_capabilities`) refuses an env that
+    lacks it when it is built.
 
     :param policy: ``"MlpLstmPolicy"`` (the C-Net) or a subclass of :class:`MlpLstmPolicy`.
-    :param env: a PBMaze env (``gym.make("sb3_ctd/SPBMaze-v0")``, a wrapper of one, or a VecEnv of them).
+    :param env: a cheap-talk env with a channel protocol (``gym.make("sb3_ctd/SPBMaze-v0")``, a
+        wrapper of one, or a VecEnv of envs of one task).
     :param learning_rate: Adam's learning rate (the paper: 1e-4), or a schedule of the progress.
     :param final_learning_rate: None (the default): ``learning_rate`` throughout. A number: a step
         schedule counted in env steps rather than in the progress of one ``learn`` call, so that it
@@ -92,6 +99,9 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
     policy_aliases = {"MlpLstmPolicy": MlpLstmPolicy}
     #: whether a loss of this learner trains the policy's optional MI value heads (``mi_value_head``)
     trains_mi_value_head: ClassVar[bool] = False
+    #: the channel protocol's capabilities this learner needs of its env
+    required_capabilities: ClassVar[tuple[str, ...]] = ()
+    channel: ChannelProtocol
     policy: MlpLstmPolicy
     policy_class: type[MlpLstmPolicy]
     # the spaces SB3 checks in __init__ (and MlpLstmPolicy checks again)
@@ -134,6 +144,11 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
     ):
         if policy_kwargs and "temperature" in policy_kwargs:
             raise ValueError("set the temperature as the algorithm's `temperature`, not in policy_kwargs")
+        if env is None and _init_setup_model:
+            raise ValueError(f"{type(self).__name__} needs an env (load a saved model with {type(self).__name__}.load)")
+        if env is not None:
+            env = maybe_make_env(env, verbose)
+            self._check_channel(env)  # before SB3's own checks of the spaces: one clear line
         super().__init__(
             policy,
             env,
@@ -180,33 +195,65 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self.exploration_repeat = exploration_repeat
         self.max_grad_norm = max_grad_norm
         self.n_threads = n_threads
-        self.maze_config: PBMazeConfig | None = None
-        self.maze_config = self._env_config() if self.env is not None else None
+        self.env_identity: Any = None
         self._algorithm = type(self).__name__  # saved with the model: load() checks it
+        self.sb3_ctd_version = __version__  # saved with the model
         if _init_setup_model:
             self._setup_model()
 
     # ------------------------------------------------------------------ set-up
-    def _env_config(self, env: VecEnv | None = None) -> PBMazeConfig:
-        """The maze config of ``env`` (default: the model's env), refused unless it is a PBMaze of
-        the model's maze (the learner simulates its own maze: build a new model for another one)."""
+    def _required_capabilities(self) -> tuple[str, ...]:
+        """The capabilities this learner's settings need (:attr:`required_capabilities` here)."""
+        return self.required_capabilities
+
+    def _check_channel(self, env: Any) -> None:
+        """Refuse, in one line, an env that is not a cheap-talk env (before SB3's checks)."""
+        channel_of(env, type(self).__name__)
+
+    def _env_channel(self, env: VecEnv | None = None) -> ChannelProtocol:
+        """The channel protocol of ``env`` (default: the model's env), refused unless its envs are
+        of the model's task and offer the capabilities this learner needs."""
         env = self.env if env is None else env
         assert env is not None
-        return maze_config(env, type(self).__name__, self.maze_config)
+        name = type(self).__name__
+        channel = channel_of(env, name, self.env_identity)
+        channel.require(name, *self._required_capabilities())
+        return channel
 
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         if "_rng" not in self.__dict__:  # load() restored the generator: the run goes on, not over
             self.set_random_seed(self.seed)  # also the learner's own generator (exploration, replay)
+        if "maze_config" in self.__dict__:  # saved by version 0.1, before the channel protocol
+            self.env_identity = self.__dict__.pop("maze_config")
         if self.env is not None:
-            self.maze_config = self._env_config()
-        if self.maze_config is None:
-            raise ValueError("no PBMaze config: pass an env")
-        self.maze = Maze.from_config(self.maze_config)
+            self.channel = self._env_channel()
+            self.env_identity = self.channel.identity
+        elif "channel_shape" in self.__dict__:
+            self.channel = self.channel_shape
+        else:  # a 0.1 model loaded without an env: its task's layout (token last, hints last)
+            n_actions = tuple(int(n) for n in self.action_space.nvec)
+            self.channel = ChannelProtocol(
+                n_actions=cast(tuple[int, int], n_actions),
+                message_actions=(n_actions[0] - 2, n_actions[0] - 1),
+                token_index=int(self.observation_space[AGENTS[1]].shape[0]) - 1,  # type: ignore[index]
+                token_values=(0.0, -1.0, 1.0),
+                episode_limit=int(self.env_identity.episode_limit),
+                identity=self.env_identity,
+            )
+        # saved with the model: the protocol's shape, without the env's capabilities
+        self.channel_shape = dataclasses.replace(
+            self.channel, stack=None, mi=None, belief=None, global_state=None, listener_key=None
+        )
+        self._complete_policy_kwargs()
         # Space.shape is Optional; the agents' spaces have one
         obs_dims = {a: int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS}
         setattr(self, self.episode_buffer_attribute, self._make_episode_buffer(obs_dims))
-        kwargs = {**self.policy_kwargs, "temperature": self.temperature}
+        kwargs = {
+            **self.policy_kwargs,
+            "temperature": self.temperature,
+            "message_actions": self.channel.message_actions,
+        }
         self.policy = self.policy_class(self.observation_space, self.action_space, self.lr_schedule, **kwargs)
         self.policy = self.policy.to(self.device)
         if self.policy.mi_value_head and not self.trains_mi_value_head:
@@ -222,6 +269,10 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self._delivery_window: deque[float] = deque(maxlen=self._stats_window_size)
         self._delivery_exit_window: deque[float] = deque(maxlen=self._stats_window_size)
 
+    def _complete_policy_kwargs(self) -> None:
+        """Add to :attr:`policy_kwargs` (saved with the model) what the policy needs of the env's
+        channel (QMIX's and MAA2C's ``state_dim``); nothing here."""
+
     def _make_episode_buffer(self, obs_dims: dict[str, int]) -> EpisodeReplayBuffer:
         """The buffer of whole episodes the updates sample, stored as :attr:`episode_buffer_attribute`."""
         raise NotImplementedError
@@ -232,14 +283,29 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self._rng = np.random.default_rng(seed)
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        """SB3's ``set_env``, refusing a maze other than the model's: the learner's simulator
-        (OBL's fictitious steps, the MI, the belief) and its episodes are of that maze."""
-        self._env_config(self._wrap_env(env, self.verbose))
+        """SB3's ``set_env``, refusing an env of another task than the model's, or one without
+        the capabilities the learner needs: its episodes and its targets are of that task."""
+        self._check_channel(env)
+        wrapped = self._wrap_env(env, self.verbose)
+        self.channel = self._env_channel(wrapped)
         super().set_env(env, force_reset=force_reset)
 
+    def learn(self: SelfAlgorithm, *args: Any, **kwargs: Any) -> SelfAlgorithm:  # type: ignore[override]
+        """:meth:`EpisodeRolloutAlgorithm.learn`, refusing a model without an env in one line."""
+        if self.env is None:
+            raise ValueError(
+                f"this {type(self).__name__} has no env to learn on: pass env= to {type(self).__name__}.load "
+                "or call set_env(env) first"
+            )
+        return super().learn(*args, **kwargs)
+
     def _excluded_save_params(self) -> list[str]:
-        # per-episode state: every learn() starts fresh episodes
-        return [*super()._excluded_save_params(), "maze", "_collector", "_lstm_states", "_held_exploration"]
+        # per-episode state: every learn() starts fresh episodes; the channel is the env's
+        return [
+            *super()._excluded_save_params(),
+            "channel", "_collector", "_lstm_states", "_held_exploration",
+            "_env_states_batch",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         """The policy and its optimizer's state (Adam's moments), as SB3's DQN saves them: a
@@ -290,3 +356,4 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for name, values in logs.items():
             self.logger.record(f"train/{name}", float(np.mean(values)))
+

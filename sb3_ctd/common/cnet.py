@@ -10,15 +10,16 @@ import torch as th
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_ctd.maze.core import HINT_ACTIONS
 
-
-def hints_from_messages(sender_actions: np.ndarray, messages: np.ndarray) -> np.ndarray:
-    """DIAL's discretised message at execution: where the sender's Q-head picks a hint, the hint
-    sent is HINT-DOWN if its real-valued message is > 0, else HINT-UP; other actions stay."""
+def hints_from_messages(
+    sender_actions: np.ndarray, messages: np.ndarray, message_actions: tuple[int, int]
+) -> np.ndarray:
+    """DIAL's discretised message at execution: where the sender's Q-head picks one of its two
+    ``message_actions``, the one sent is the second (token +1) if its real-valued message is > 0,
+    else the first (token -1); other actions stay."""
     sender_actions = np.asarray(sender_actions)
-    hint = np.where(np.asarray(messages) > 0, HINT_ACTIONS[1], HINT_ACTIONS[0])
-    return np.where(np.isin(sender_actions, HINT_ACTIONS), hint, sender_actions)
+    hint = np.where(np.asarray(messages) > 0, message_actions[1], message_actions[0])
+    return np.where(np.isin(sender_actions, message_actions), hint, sender_actions)
 
 
 class LSTMStates(NamedTuple):

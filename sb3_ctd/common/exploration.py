@@ -16,9 +16,9 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import update_learning_rate
 
+from sb3_ctd.channel.protocol import AGENTS
+from sb3_ctd.channel.sampling import sample_categorical
 from sb3_ctd.common.policies import MlpLstmPolicy
-from sb3_ctd.maze.core import AGENTS
-from sb3_ctd.maze.sampling import sample_categorical
 
 
 def linear_epsilon(initial: float, final: float, decay: float, steps: int) -> float:
@@ -63,6 +63,11 @@ class HeldExploration:
         exploring = self.steps > 0
         self.steps[exploring] -= 1
         return np.where(exploring, self.actions, actions)
+
+
+def greedy_actions(q_values: dict[str, th.Tensor]) -> np.ndarray:
+    """Each agent's argmax action, ``(n_envs, n_agents)``."""
+    return np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
 
 
 def epsilon_greedy(

@@ -11,12 +11,12 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.cnet import CNet, LSTMStates, hints_from_messages
-from sb3_ctd.maze.core import AGENTS
 
 
 class MlpLstmPolicy(BasePolicy):
-    """C-Net policy for the two PBMaze agents; no parameters are shared between the roles.
+    """C-Net policy for the two agents of a cheap-talk env; no parameters are shared between the roles.
 
     Holds ``q_net`` and ``q_net_target`` (``nn.ModuleDict`` keyed by agent name) and one Adam
     optimizer over every trained module (Adam is per-parameter, so this equals one optimizer per
@@ -33,6 +33,8 @@ class MlpLstmPolicy(BasePolicy):
         (trained by the MI-shaping learners on the MI reward alone), so that a learner can drop
         that part at once (:attr:`mi_in_q_values`) instead of waiting for it to decay.
     :param mi_in_q_values: whether the Q-values include the MI head's part (with ``mi_value_head``).
+    :param message_actions: the sender's two message actions (the channel protocol's; None: its
+        last two actions, as in PBMaze and in policies saved before the protocol).
     """
 
     def __init__(
@@ -48,6 +50,7 @@ class MlpLstmPolicy(BasePolicy):
         message_hints: bool = False,
         mi_value_head: bool = False,
         mi_in_q_values: bool = True,
+        message_actions: tuple[int, int] | None = None,
     ):
         super().__init__(
             observation_space,
@@ -67,6 +70,10 @@ class MlpLstmPolicy(BasePolicy):
         self.temperature = float(temperature)
         self.n_actions = [int(n) for n in action_space.nvec]
         self.message_hints = bool(message_hints)
+        n_sender = self.n_actions[0]
+        self.message_actions = (
+            (n_sender - 2, n_sender - 1) if message_actions is None else tuple(int(a) for a in message_actions)
+        )
         self.mi_value_head = bool(mi_value_head)
         self.q_net = self._make_networks()
         self.q_net_target = self._make_networks()
@@ -143,6 +150,7 @@ class MlpLstmPolicy(BasePolicy):
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
             message_hints=self.message_hints,
+            message_actions=self.message_actions,
             mi_value_head=self.mi_value_head,
             mi_in_q_values=self.mi_in_q_values,
         )
@@ -224,7 +232,7 @@ class MlpLstmPolicy(BasePolicy):
             flat = th.as_tensor(probs).flatten(0, -2)
             actions = th.multinomial(flat, 1).view(probs.shape[:-1]).numpy()
         if self.message_hints:
-            actions[:, 0] = hints_from_messages(actions[:, 0], messages)
+            actions[:, 0] = hints_from_messages(actions[:, 0], messages, self.message_actions)
         if not vectorized:
             actions = actions[0]
         return actions, new_state

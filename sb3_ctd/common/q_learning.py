@@ -16,16 +16,16 @@ from typing import Any
 
 import torch as th
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, observed_steps
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.targets import double_q_values, masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_positive, episodes_of
-from sb3_ctd.maze.core import AGENTS
 
 
 class RecurrentQAlgorithm(RecurrentMultiAgentAlgorithm):
-    """Recurrent Q-learning for the PBMaze agents, with episode replay, double-Q targets and one
+    """Recurrent Q-learning for the agents of a cheap-talk env, with episode replay, double-Q targets and one
     joint update of all agents.
 
     :param buffer_size: replay capacity in transitions (whole episodes are stored).
@@ -50,9 +50,8 @@ class RecurrentQAlgorithm(RecurrentMultiAgentAlgorithm):
         super().__init__(policy, env, **kwargs)
 
     def _make_episode_buffer(self, obs_dims: dict[str, int]) -> EpisodeReplayBuffer:
-        assert self.maze_config is not None
         return EpisodeReplayBuffer(
-            self.buffer_size, self.maze_config.episode_limit, obs_dims, self._extra_fields(), self.device
+            self.buffer_size, self.channel.episode_limit, obs_dims, self._extra_fields(), self.device
         )
 
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:

@@ -1,6 +1,6 @@
 """Collecting episodes: the rollout loop of the learner base.
 
-:class:`EpisodeRolloutAlgorithm` steps the PBMaze agents' recurrent policy in lockstep over
+:class:`EpisodeRolloutAlgorithm` steps the two agents' recurrent policy in lockstep over
 ``n_envs`` environments, stores each finished episode whole, with the per-step fields a learner
 asks for, and hands it to the learner (:meth:`_store_episode`, :meth:`_on_episodes_finished`).
 The update happens inside the env step that finished an episode, before callbacks run, so a
@@ -21,11 +21,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.utils import obs_as_tensor, safe_mean
 
+from sb3_ctd.channel.protocol import AGENTS, ChannelProtocol
 from sb3_ctd.common.buffers import EpisodeCollector, FieldSpec
 from sb3_ctd.common.cnet import LSTMStates, reset_states
 from sb3_ctd.common.exploration import ExplorationMixin
 from sb3_ctd.common.save_util import CheckedFilesMixin
-from sb3_ctd.maze.core import AGENTS
 
 SelfRollout = TypeVar("SelfRollout", bound="EpisodeRolloutAlgorithm")
 
@@ -54,26 +54,30 @@ class EpisodeRolloutAlgorithm(ExplorationMixin, CheckedFilesMixin):
     """
 
     n_threads: int | None
+    channel: ChannelProtocol
     _last_obs: dict[str, np.ndarray] | None  # Dict observations
     _collector: EpisodeCollector | None
     _lstm_states: LSTMStates | None
     _delivery_window: deque[float]
+    _env_states_batch: Any = None
     _delivery_exit_window: deque[float]
 
     # ------------------------------------------------------------------ hooks
     def _extra_fields(self) -> dict[str, FieldSpec]:
-        """Per-step fields stored with every episode, name -> (shape, dtype): here whether the
-        step's message was delivered (the delivery statistics and DIAL's replay use it)."""
-        return {"message_delivered": ((), np.dtype(bool))}
+        """Per-step fields stored with every episode, name -> (shape, dtype) (none here)."""
+        return {}
 
     def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
         """Values of :meth:`_extra_fields` that need the envs' states before they step (OBL's
         fictitious transitions: a finished env resets inside ``env.step``)."""
         return {}
 
-    def _step_extras(self, context: StepContext, infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-        """Values of :meth:`_extra_fields` for one vectorised step (after the env stepped)."""
-        return {"message_delivered": np.array([bool(info.get("message_delivered", False)) for info in infos])}
+    def _step_extras(
+        self, context: StepContext, infos: list[dict[str, Any]], next_obs: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        """Values of :meth:`_extra_fields` for one vectorised step (after the env stepped);
+        ``next_obs`` is each env's observation after the step (a finished env's last one)."""
+        return {}
 
     def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
         """The actions the envs are sent for the chosen ``actions`` (here the same)."""
@@ -85,6 +89,14 @@ class EpisodeRolloutAlgorithm(ExplorationMixin, CheckedFilesMixin):
 
     def _on_episodes_finished(self, n_finished: int) -> None:
         """After ``n_finished`` episodes were stored: the updates they call for (none here)."""
+
+    def _env_states(self) -> Any:
+        """The states the envs act in at this vectorised step (the channel protocol's batch), read
+        from the envs once per step, before they step (the step's hooks all see these)."""
+        assert self.env is not None
+        if self._env_states_batch is None:
+            self._env_states_batch = self.channel.states(self.env)
+        return self._env_states_batch
 
     # ------------------------------------------------------------------ rollout
     def _rollout_step(self, callback: BaseCallback) -> bool:
@@ -98,6 +110,7 @@ class EpisodeRolloutAlgorithm(ExplorationMixin, CheckedFilesMixin):
         # both made with the collector
         assert self._lstm_states is not None and self._last_episode_starts is not None
         obs = self._last_obs
+        self._env_states_batch = None
         state_before = reset_states(self._lstm_states, self._last_episode_starts)
         with th.no_grad():
             obs_tensor = cast(dict[str, th.Tensor], obs_as_tensor(obs, self.device))  # a dict for dict obs
@@ -115,13 +128,20 @@ class EpisodeRolloutAlgorithm(ExplorationMixin, CheckedFilesMixin):
         step = {f"obs/{a}": obs[a] for a in AGENTS}
         step.update(actions=actions, rewards=rewards, terminated=dones & ~truncated)
         step.update(extras)
-        step.update(self._step_extras(context, infos))
-        self._collector.add(step)
         finished = np.flatnonzero(dones)
+        next_obs = cast(dict[str, np.ndarray], new_obs)  # Dict observation space
+        if len(finished):
+            next_obs = {a: next_obs[a].copy() for a in AGENTS}
+            for i in finished:
+                for a in AGENTS:
+                    next_obs[a][i] = infos[i]["terminal_observation"][a]
+        step.update(self._step_extras(context, infos, next_obs))
+        self._collector.add(step)
         for i in finished:
             episode = self._collector.finish(int(i), infos[i]["terminal_observation"])
             self._store_episode(episode)
-            delivered = bool(episode["message_delivered"].any())
+            heard = self.channel.heard(episode[f"obs/{AGENTS[1]}"][1:])
+            delivered = bool(heard.any())
             self._delivery_window.append(float(delivered))
             self._delivery_exit_window.append(float(delivered and bool(episode["terminated"].any())))
         self._episode_num += len(finished)
@@ -190,7 +210,8 @@ class EpisodeRolloutAlgorithm(ExplorationMixin, CheckedFilesMixin):
             self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
         if self._delivery_window:
             self.logger.record("rollout/delivery_rate", float(np.mean(self._delivery_window)))
-            # episodes with a delivered message that then ended by an exit: what utilization needs
+            # episodes in which the receiver heard a token and that then ended before the time
+            # limit (by an exit, on PBMaze): what utilization needs
             self.logger.record("rollout/delivery_exit_rate", float(np.mean(self._delivery_exit_window)))
         self.logger.record("rollout/exploration_rate", self.exploration_rate)
         self.logger.record("time/fps", fps)

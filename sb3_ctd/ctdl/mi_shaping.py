@@ -13,18 +13,14 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.vec_env import VecEnv
-
+from sb3_ctd.channel.information import mutual_information_torch
+from sb3_ctd.channel.protocol import AGENTS, ChannelProtocol
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_non_negative
-from sb3_ctd.envs.wrappers import MIRewardWrapper
-from sb3_ctd.maze.config import PBMazeConfig
-from sb3_ctd.maze.core import AGENTS, N_ACTIONS
-from sb3_ctd.maze.mi import mutual_information_torch
 
 
 class MIShapingAlgorithm(RecurrentQAlgorithm):
@@ -33,7 +29,8 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
     temperature, differentiated through Q) with an optional entropy bonus ``alpha`` on the sender.
 
     The exact MI of each state acted in and its ``p(token | sender action)`` table come from the
-    simulator (the env's ``info["mi"]`` and ``info["mi_table"]``) and are stored with each step.
+    env's MI source (the channel protocol's ``mi`` capability) and are stored with each step. With
+    ``beta = kappa = 0`` the learner uses no MI at all, and needs no MI source.
 
     With ``policy_kwargs={"mi_value_head": True}`` each agent's MI value head is trained on the
     MI reward alone, towards its discounted sum to the episode's end (Monte-Carlo: the episodes
@@ -52,37 +49,53 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
         self.beta, self.kappa, self.alpha = float(beta), float(kappa), float(alpha)
         super().__init__(policy, env, **kwargs)
 
-    def _env_config(self, env: VecEnv | None = None) -> PBMazeConfig:
+    @property
+    def uses_mi(self) -> bool:
+        """Whether any MI term is on (``beta`` or ``kappa`` above 0)."""
+        return self.beta > 0 or self.kappa > 0
+
+    def _required_capabilities(self) -> tuple[str, ...]:
+        return (*super()._required_capabilities(), *(("mi",) if self.uses_mi else ()))
+
+    def _env_channel(self, env: Any = None) -> ChannelProtocol:
         """Refuses an env that already adds the MI reward: it would be counted twice."""
-        config = super()._env_config(env)
+        channel = super()._env_channel(env)
         env = self.env if env is None else env
-        if env is not None and any(env.env_is_wrapped(MIRewardWrapper)):
+        if env is not None and _adds_mi_reward(env):
             raise ValueError(
                 f"{type(self).__name__} adds the MI reward itself (beta={self.beta}): "
                 "pass the env without MIRewardWrapper"
             )
-        return config
+        return channel
+
+    @property
+    def _stores_fictitious_mi(self) -> bool:
+        return self.beta > 0
 
     def _extra_fields(self) -> dict[str, FieldSpec]:
-        return {
-            **super()._extra_fields(),
-            "mi": ((), np.dtype(np.float32)),
-            "mi_table": ((N_ACTIONS, 3), np.dtype(np.float32)),
-        }
+        fields = super()._extra_fields()
+        if self.uses_mi:
+            n_tokens = len(self.channel.token_values)
+            fields["mi"] = ((), np.dtype(np.float32))
+            fields["mi_table"] = ((self.channel.n_actions[0], n_tokens), np.dtype(np.float32))
+        return fields
 
-    def _step_extras(self, context: StepContext, infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-        return {
-            **super()._step_extras(context, infos),
-            "mi": np.array([info["mi"] for info in infos]),
-            "mi_table": np.stack([info["mi_table"] for info in infos]),
-        }
+    def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
+        extras = super()._pre_step_extras(context)
+        if self.uses_mi:
+            assert self.channel.mi is not None  # required
+            states = self._env_states()
+            extras.update(mi=self.channel.mi.mi(states), mi_table=self.channel.mi.token_tables(states))
+        return extras
 
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
-        return super()._rewards(batch, agent_index) + self.beta * batch.extras["mi"]
+        rewards = super()._rewards(batch, agent_index)
+        return rewards + self.beta * batch.extras["mi"] if self.beta else rewards
 
     def _fictitious_rewards(self, batch: EpisodeBatch, agent: str) -> th.Tensor:
         """The MI reward of OBL's fictitious states added to their rewards (OBL-based learners)."""
-        return super()._fictitious_rewards(batch, agent) + self.beta * batch.extras[f"fict_mi/{agent}"]  # type: ignore[misc]
+        rewards = super()._fictitious_rewards(batch, agent)  # type: ignore[misc]
+        return rewards + self.beta * batch.extras[f"fict_mi/{agent}"] if self.beta else rewards
 
     def _mi_losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         """The sender's MI loss and entropy bonus on the steps that exist, and each agent's MI
@@ -96,7 +109,7 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
         if self.alpha:
             entropy = -(policy * th.log(policy.clamp_min(1e-12))).sum(-1)
             losses["sender_entropy_loss"] = -self.alpha * masked_mean(entropy, batch.mask)
-        if self.policy.mi_value_head:
+        if self.policy.mi_value_head and self.beta:
             mi_rewards = self.beta * batch.extras["mi"]
             zeros = th.zeros_like(mi_rewards)
             returns = n_step_returns(mi_rewards, batch.dones, zeros, self.gamma, mi_rewards.shape[1])
@@ -109,3 +122,11 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
 
     def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         return {**super()._losses(batch, online), **self._mi_losses(batch, online)}
+
+
+def _adds_mi_reward(env: Any) -> bool:
+    """Whether an env of the VecEnv is wrapped in :class:`~sb3_ctd.envs.wrappers.MIRewardWrapper`."""
+    try:
+        return any(env.get_attr("adds_mi_reward"))
+    except AttributeError:
+        return False

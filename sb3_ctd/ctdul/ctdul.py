@@ -8,21 +8,19 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
-from stable_baselines3.common.vec_env import DummyVecEnv
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.cnet import CNetOutput
-from sb3_ctd.common.evaluation import evaluate
-from sb3_ctd.common.exploration import linear_epsilon
+from sb3_ctd.common.exploration import greedy_actions, linear_epsilon
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.targets import double_q_values, lambda_returns
 from sb3_ctd.common.validation import check_non_negative, check_probability
 from sb3_ctd.ctdl.ctdl import CTDL
-from sb3_ctd.ctdul.rewards import delivery_bonuses, listener_bonuses, listener_keys
+from sb3_ctd.ctdul.rewards import first_steps, listener_bonuses, listener_keys, one_shot_bonuses
+from sb3_ctd.ctdul.switch import check_env_of, greedy_high_mi_fraction
 from sb3_ctd.dial.dial import DIALAlgorithm
-from sb3_ctd.envs.pbmaze import PBMazeEnv
-from sb3_ctd.maze.core import AGENTS
 
 DISCOVERY, UTILIZATION = "discovery", "utilization"
 
@@ -69,25 +67,32 @@ class CTDUL(DIALAlgorithm, CTDL):
 
     1. **Discovery**: CTDL (OBL's fictitious targets, the MI reward ``beta`` and the MI loss
        ``kappa``, Boltzmann play at OBL's temperature 0.1). DIAL's replay already collects the
-       episodes with a delivered message.
+       episodes in which high MI was observed (Algorithm 1).
     2. **Utilization**: independent Q-learning (double-Q targets, epsilon-greedy play) plus DIAL's
        updates and discretised hints, so that a protocol can form; the reward is the task's plus
-       the early-delivery bonus (:func:`delivery_bonuses`, counted from the maze's fastest
-       possible delivery, so that the fastest delivery earns the whole bonus on every layout, a far
-       booth included).
+       a one-shot MI bonus (:func:`one_shot_bonuses`): ``delivery_bonus`` on the first step of
+       an episode acted in a state of high MI, shrinking linearly with that step from the
+       earliest such step seen in training (:attr:`mi_origin`) to the episode limit.
+
+    The learner knows where the channel is only through the env's MI source (the channel
+    protocol's ``mi``) and what the agents observe: a state has *high MI* when its MI reward is at
+    least :attr:`high_mi` bits. With ``beta = kappa = 0`` (the no-MI ablation) every MI-derived
+    signal is off: the switch is fixed, DIAL's replay keeps the episodes in which the receiver
+    heard a token (DIAL's own rule) and there is no one-shot bonus.
 
     The paper leaves the switch, the reward after it and the exploration unstated; each is a
     parameter here. ``switch="auto"`` (beyond the paper, which names a fixed switch as its
     limitation) moves on once discovery is consistent: every :attr:`switch_check_freq` episodes
-    the greedy policy plays :attr:`switch_check_episodes` episodes of the maze, and when a message
-    is delivered in at least ``switch_threshold`` of them at ``switch_patience`` checks in a row,
-    utilization starts; ``n_discovery_episodes`` is then the latest switch. ``switch="fixed"``
-    switches after exactly ``n_discovery_episodes`` episodes (the paper's reading).
+    the greedy policy plays :attr:`switch_check_episodes` episodes on a copy of the env, and when
+    it reaches a state of high MI in at least ``switch_threshold`` of them at ``switch_patience``
+    checks in a row, utilization starts; ``n_discovery_episodes`` is then the latest switch.
+    ``switch="fixed"`` switches after exactly ``n_discovery_episodes`` episodes (the paper's
+    reading).
 
     The constructor takes CTDUL's own parameters and those of its bases that it uses (documented
     below, after CTDUL's own); the rest of the base learners' are fixed: the paper's OBL
     temperature (0.1) and entropy factor (0), one learning rate throughout, DIAL's noise and
-    message scale. DIAL's replay of delivered episodes has the main replay's capacity
+    message scale. DIAL's replay has the main replay's capacity
     (``buffer_size``) and batch size (``batch_size``).
 
     :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4).
@@ -102,7 +107,8 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
     :param switch: ``"auto"`` or ``"fixed"``.
-    :param switch_threshold: the greedy delivery fraction that counts as consistent discovery.
+    :param switch_threshold: the fraction of greedy episodes reaching high MI that counts as
+        consistent discovery.
     :param switch_patience: consecutive checks at or above the threshold before the switch.
     :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
         the paper's IQL + MI + DIAL ablation).
@@ -111,7 +117,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         (:func:`~sb3_ctd.common.targets.lambda_returns`; 1: the Monte-Carlo return within the
         episode, 0: one-step targets). Below 1 a walk is valued by the cells it reached as well as
         by the exit the behaviour took.
-    :param delivery_bonus: the early-delivery bonus after the switch (0: none).
+    :param delivery_bonus: the one-shot MI bonus after the switch (0: none; none without MI).
     :param listener_bonus: a count-based exploration bonus for the receiver after the switch,
         conditioned on the token it heard: each step after it has been shown a token is paid
         ``listener_bonus / sqrt(N)``, ``N`` the times the receiver has stood on that cell after
@@ -125,8 +131,10 @@ class CTDUL(DIALAlgorithm, CTDL):
 
     #: Episodes between two checks of the automatic switch.
     switch_check_freq: int = 100
-    #: Greedy episodes per check, on a separate env of the model's maze.
+    #: Greedy episodes per check, on a copy of the env.
     switch_check_episodes: int = 20
+    #: The MI reward (bits) from which a state counts as high MI.
+    high_mi: float = 0.1
 
     def __init__(
         self,
@@ -190,6 +198,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.delivery_bonus = float(delivery_bonus)
         self.listener_bonus = float(listener_bonus)
         self.listener_counts: np.ndarray | None = None
+        self.mi_origin: int | None = None
         self.stage = DISCOVERY
         self.switch_episode: int | None = None
         self._switch_timestep = 0
@@ -238,6 +247,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self._check_removed_options()
         super()._setup_model()
         self.policy.mi_in_q_values = self.stage == DISCOVERY  # a loaded model is in its stage
+        self._check_env = None
 
     def _check_removed_options(self) -> None:
         """A model saved by an earlier version keeps loading if it was trained as this version
@@ -260,7 +270,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         if saved.pop("bonus_from_fastest", True) is False:
             warnings.warn(
                 "this model was trained with bonus_from_fastest=False (the delivery bonus counted from "
-                "the episode's start); this version counts it from the maze's fastest delivery: the "
+                "the episode's start); this version pays a one-shot bonus on the first step of high MI: the "
                 "model plays as it was saved, and further training pays this version's bonus",
                 UserWarning,
                 stacklevel=2,
@@ -272,13 +282,31 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_check_env"]
 
+    def _required_capabilities(self) -> tuple[str, ...]:
+        needed = super()._required_capabilities()
+        return (*needed, "listener_key") if self.listener_bonus > 0 else needed
+
+    def _high_mi(self, episode: dict[str, np.ndarray]) -> np.ndarray:
+        """Whether each step of a stored episode was acted in a state of high MI."""
+        return episode["mi"][: int(episode["length"])] >= self.high_mi
+
+    def _dial_keeps(self, episode: dict[str, np.ndarray]) -> bool:
+        """DIAL's replay keeps the episodes in which high MI was observed (without MI: DIAL's rule)."""
+        return bool(self._high_mi(episode).any()) if self.uses_mi else super()._dial_keeps(episode)
+
     def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
         super()._store_episode(episode)
+        if self.uses_mi:
+            high = np.flatnonzero(self._high_mi(episode))
+            if len(high) and (self.mi_origin is None or high[0] < self.mi_origin):
+                self.mi_origin = int(high[0])
         if self.stage == UTILIZATION and self.listener_bonus > 0:
-            n_cells = self.maze.n_receiver_cells
+            key = self.channel.listener_key
+            assert key is not None  # required
             if self.listener_counts is None:
-                self.listener_counts = np.zeros(2 * n_cells)
-            keys = listener_keys(th.as_tensor(episode[f"obs/{AGENTS[1]}"]), n_cells).numpy()
+                self.listener_counts = np.zeros(2 * key.n_keys)
+            receiver = th.as_tensor(episode[f"obs/{AGENTS[1]}"])
+            keys = listener_keys(receiver, key(receiver), self.channel.token_index).numpy()
             np.add.at(self.listener_counts, keys[keys >= 0], 1.0)
 
     def _on_episodes_finished(self, n_finished: int) -> None:
@@ -289,23 +317,25 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _discovery_done(self, n_finished: int) -> bool:
         if self._episode_num >= self.n_discovery_episodes:
             return True
-        if self.switch == "fixed" or self._episode_num // self.switch_check_freq == (
+        if not self.uses_mi or self.switch == "fixed" or self._episode_num // self.switch_check_freq == (
             (self._episode_num - n_finished) // self.switch_check_freq
         ):
             return False
-        self._switch_checks.append(self.greedy_delivery_fraction())
+        self._switch_checks.append(self.greedy_high_mi_fraction())
         recent = self._switch_checks[-self.switch_patience :]
         self.logger.record("utilization/switch_check", self._switch_checks[-1])
         return len(recent) == self.switch_patience and min(recent) >= self.switch_threshold
 
-    def greedy_delivery_fraction(self) -> float:
-        """The fraction of greedy episodes of the model's maze in which a message is delivered."""
-        if getattr(self, "_check_env", None) is None:
-            config = self.maze_config
-            self._check_env = DummyVecEnv([lambda: PBMazeEnv(config)])
-        metrics = evaluate(self, self._check_env, self.switch_check_episodes, seed=self._episode_num)
+    def greedy_high_mi_fraction(self) -> float:
+        """The fraction of greedy episodes, on a copy of the env, that reach a state of high MI."""
+        assert self.env is not None
+        if self._check_env is None:
+            self._check_env = check_env_of(self.env)
+        fraction = greedy_high_mi_fraction(
+            self, self._check_env, self.switch_check_episodes, self.high_mi, seed=self._episode_num
+        )
         self.policy.set_training_mode(True)
-        return float(metrics["delivery_fraction"])
+        return fraction
 
     def start_utilization(self) -> None:
         """Switch to utilization now: IQL targets, epsilon-greedy play, DIAL (if on)."""
@@ -338,7 +368,7 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         if self.stage == DISCOVERY:
             return super()._exploit_actions(q_values)
-        return np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
+        return greedy_actions(q_values)
 
     # ------------------------------------------------------------------ targets and losses
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
@@ -359,13 +389,16 @@ class CTDUL(DIALAlgorithm, CTDL):
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
         if self.stage == DISCOVERY:
             return super()._rewards(batch, agent_index)
-        assert self.maze_config is not None  # set up with the model
-        delivered = batch.extras["message_delivered"] & batch.mask
-        bonus = delivery_bonuses(
-            delivered, self.delivery_bonus, self.maze_config.episode_limit, self.maze.fastest_delivery_step
-        )
+        bonus = th.zeros_like(batch.rewards)
+        if self.uses_mi and self.delivery_bonus:
+            high = (batch.extras["mi"] >= self.high_mi) & batch.mask
+            origin = 0 if self.mi_origin is None else self.mi_origin
+            bonus = one_shot_bonuses(first_steps(high), self.delivery_bonus, self.channel.episode_limit, origin)
         if agent_index == 1 and self.listener_counts is not None:  # the receiver's targets only
-            keys = listener_keys(batch.observations[AGENTS[1]], self.maze.n_receiver_cells)
+            key = self.channel.listener_key
+            assert key is not None  # required
+            receiver = batch.observations[AGENTS[1]]
+            keys = listener_keys(receiver, key(receiver), self.channel.token_index)
             counts = th.as_tensor(self.listener_counts, dtype=th.float32, device=keys.device)
             bonus = bonus + listener_bonuses(keys, counts, self.listener_bonus) * batch.mask
         return batch.rewards + bonus

@@ -1,43 +1,39 @@
-"""CTDUL's rewards after the switch: the early-delivery bonus and the listener bonus (pure functions)."""
+"""CTDUL's rewards after the switch: the one-shot MI bonus and the listener bonus (pure functions)."""
 
 from __future__ import annotations
 
 import torch as th
 
 
-def first_deliveries(delivered: th.Tensor) -> th.Tensor:
-    """``(B, T)`` float: 1 on the first delivered step of each episode, 0 elsewhere."""
-    delivered = delivered.to(th.float32)
-    return delivered * (th.cumsum(delivered, dim=1) == 1)
+def first_steps(flags: th.Tensor) -> th.Tensor:
+    """``(B, T)`` float: 1 on the first flagged step of each episode, 0 elsewhere."""
+    flags = flags.to(th.float32)
+    return flags * (th.cumsum(flags, dim=1) == 1)
 
 
-def delivery_bonuses(
-    delivered: th.Tensor, bonus: float, episode_limit: int, first_step: int = 0
-) -> th.Tensor:
-    """``(B, T)`` float: CTDUL's delivery bonus on each step.
-
-    ``bonus`` on the step of the first delivered message of each episode, shrunk linearly with that
-    step from ``first_step`` (the full bonus there and before) to 0 at ``episode_limit``: a message
-    is worth the time left to use it, so the sender is paid to deliver early rather than merely to
-    deliver, and, paid once, not for camping after it.
+def one_shot_bonuses(first: th.Tensor, bonus: float, episode_limit: int, origin: int = 0) -> th.Tensor:
+    """``(B, T)`` float: ``bonus`` on each episode's step flagged in ``first`` (its first step of
+    high MI, :func:`first_steps`), shrunk linearly with that step from ``origin`` (the full bonus
+    there and before) to 0 at ``episode_limit``: reaching the channel is worth the time left to
+    use it, so the agents are paid to reach it early rather than merely to reach it, and, paid
+    once, not for camping there.
     """
-    first = first_deliveries(delivered)
     steps = th.arange(first.shape[1], device=first.device, dtype=first.dtype)
-    left = 1.0 - (steps - first_step).clamp_min(0.0) / (episode_limit - first_step)
+    left = 1.0 - (steps - origin).clamp_min(0.0) / max(episode_limit - origin, 1)
     return bonus * first * left
 
 
-def listener_keys(receiver_obs: th.Tensor, n_cells: int) -> th.Tensor:
+def listener_keys(receiver_obs: th.Tensor, cells: th.Tensor, token_index: int) -> th.Tensor:
     """``(..., T)`` long: for each step ``t``, the pair (the last token the receiver has been
-    shown up to ``o_{t+1}``, its cell in ``o_{t+1}``) as ``2 * cell + (token > 0)``; -1 on the
+    shown up to ``o_{t+1}``, its key in ``o_{t+1}``) as ``2 * key + (token > 0)``; -1 on the
     steps before any token was heard.
 
-    :param receiver_obs: ``(..., T + 1, obs_dim)`` receiver observations, ``[wall grid, booth
-        grid, agent grid, token]`` (:meth:`~sb3_ctd.maze.core.Maze.receiver_observation`).
-    :param n_cells: the cells of the receiver's room (each grid's size).
+    :param receiver_obs: ``(..., T + 1, obs_dim)`` receiver observations.
+    :param cells: ``(..., T + 1)`` their keys (the channel protocol's ``listener_key``: on PBMaze
+        the receiver's cell).
+    :param token_index: the observations' token entry.
     """
-    tokens = receiver_obs[..., -1]
-    cells = receiver_obs[..., 2 * n_cells : 3 * n_cells].argmax(-1)
+    tokens = receiver_obs[..., token_index]
     steps = th.arange(tokens.shape[-1], device=tokens.device).expand_as(tokens)
     last = th.cummax(th.where(tokens != 0, steps, 0), dim=-1).values
     heard = tokens.gather(-1, last)[..., 1:]

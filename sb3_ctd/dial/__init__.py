@@ -1,3 +1,3 @@
-from sb3_ctd.dial.dial import DIAL, DIALAlgorithm, dru, mirrored_exits, with_live_tokens
+from sb3_ctd.dial.dial import DIAL, DIALAlgorithm, dru, with_live_tokens
 
-__all__ = ["DIAL", "DIALAlgorithm", "dru", "mirrored_exits", "with_live_tokens"]
+__all__ = ["DIAL", "DIALAlgorithm", "dru", "with_live_tokens"]

@@ -1,14 +1,15 @@
-"""DIAL (Foerster et al. 2016) over PBMaze's channel, as a part any recurrent learner can take on.
+"""DIAL (Foerster et al. 2016) over a cheap-talk channel, as a part any recurrent learner can take on.
 
-The channel only carries a message on the steps where it is live (the sender hints from a
+The channel only carries a message on some steps (on PBMaze: where the sender hints from a
 functional booth while the receiver stands on its own), so, as in the paper, DIAL keeps a second
-replay of the episodes in which a message was delivered, with a per-step ``message_delivered``
-flag. Its update unrolls the sender first, then the receiver on the stored observations with the
-token of each step after a flagged one replaced by the sender's live message through the DRU,
-``2 * sigmoid(scale * m + N(0, sigma)) - 1`` (in (-1, 1), the token's range): the receiver's TD
-error then trains the sender's message head through that input, and only through flagged steps.
-At execution the message is discretised: where the sender's Q-head picks a hint, the hint sent is
-HINT-DOWN (token +1) if ``m > 0``, else HINT-UP (token -1).
+replay of the episodes in which the channel was used (:meth:`DIALAlgorithm._dial_keeps`: here,
+those in which the receiver heard a token). Its update unrolls the sender first, then the
+receiver on the stored observations with the token of each step it heard one replaced by the
+sender's live message through the DRU, ``2 * sigmoid(scale * m + N(0, sigma)) - 1`` (in (-1, 1),
+the token's range): the receiver's TD error then trains the sender's message head through that
+input, and only through those steps. At execution the message is discretised: where the
+sender's Q-head picks a message action, the one sent is the second (token +1) if ``m > 0``, else
+the first (token -1).
 """
 
 from __future__ import annotations
@@ -21,12 +22,12 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.save_util import save_to_pkl
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_ctd.common.cnet import CNetOutput, hints_from_messages
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.iql.iql import IQL
-from sb3_ctd.maze.core import AGENTS, DOWN, UP, Maze
 
 
 def dru(messages: th.Tensor, sigma: float, scale: float = 1.0, training: bool = True) -> th.Tensor:
@@ -38,62 +39,15 @@ def dru(messages: th.Tensor, sigma: float, scale: float = 1.0, training: bool = 
     return 2.0 * th.sigmoid(scale * messages + noise) - 1.0
 
 
-def with_live_tokens(receiver_obs: th.Tensor, delivered: th.Tensor, tokens: th.Tensor) -> th.Tensor:
-    """The receiver's observations ``(B, T + 1, d)`` whose token (the last entry) at step t + 1 is
-    ``tokens[:, t]`` wherever ``delivered[:, t]``, differentiably; other entries unchanged."""
-    stored = receiver_obs[:, 1:, -1]
-    live = th.where(delivered, tokens, stored)
-    token = th.cat([receiver_obs[:, :1, -1], live], dim=1)
-    return th.cat([receiver_obs[..., :-1], token.unsqueeze(-1)], dim=-1)
-
-
-def mirrored_exits(maze: Maze, batch: EpisodeBatch) -> EpisodeBatch | None:
-    """The episodes of ``batch`` that ended with the receiver stepping from the junction into an
-    exit, relabelled with the other goal and the other exit, or None when there are none.
-
-    The receiver's observations never show the goal, and every reward but the exit's is decided
-    by positions, so such an episode is also a true episode of the other goal in which the
-    receiver took the other exit, with the same reward (correct stays correct): only the sender's
-    goal bits, the receiver's last action and the cell its final observation shows change. The
-    tokens it heard are replaced by the sender's live messages in DIAL's unroll anyway. The
-    relabelled batch is not from a replay (``indices`` None): its target outputs are computed.
-    """
-    length = maze.config.receiver_length
-    up, down = maze.receiver_cell(length, 0), maze.receiver_cell(length, 2)
-    junction = maze.receiver_cell(length, 1)
-    cells = maze.n_receiver_cells
-    rows = th.arange(len(batch.lengths), device=batch.lengths.device)
-    last = batch.lengths - 1
-    receiver = batch.observations[AGENTS[1]]
-    at_junction = receiver[rows, last, 2 * cells + junction] == 1
-    action = batch.actions[rows, last, 1]
-    exits = batch.terminated[rows, last] & at_junction & ((action == UP) | (action == DOWN))
-    if not exits.any():
-        return None
-    keep = exits.nonzero().squeeze(1)
-    pick = lambda t: t[keep]  # noqa: E731
-    sender = pick(batch.observations[AGENTS[0]]).clone()
-    goal = 3 * maze.n_sender_cells
-    sender[..., goal : goal + 2] = sender[..., goal : goal + 2].flip(-1)
-    receiver = pick(receiver).clone()
-    final = pick(batch.lengths)
-    k = th.arange(len(keep), device=keep.device)
-    agent = receiver[k, final, 2 * cells :]  # the final observation's agent cells (and the token)
-    agent[:, [up, down]] = agent[:, [down, up]]
-    receiver[k, final, 2 * cells :] = agent
-    actions = pick(batch.actions).clone()
-    actions[k, final - 1, 1] = UP + DOWN - actions[k, final - 1, 1]
-    return EpisodeBatch(
-        observations={AGENTS[0]: sender, AGENTS[1]: receiver},
-        actions=actions,
-        rewards=pick(batch.rewards),
-        dones=pick(batch.dones),
-        terminated=pick(batch.terminated),
-        mask=pick(batch.mask),
-        extras={name: pick(value) for name, value in batch.extras.items()},
-        lengths=final,
-        indices=None,
-    )
+def with_live_tokens(
+    receiver_obs: th.Tensor, heard: th.Tensor, tokens: th.Tensor, token_index: int
+) -> th.Tensor:
+    """The receiver's observations ``(B, T + 1, d)`` whose token (entry ``token_index``) at step
+    t + 1 is ``tokens[:, t]`` wherever ``heard[:, t]``, differentiably; other entries unchanged."""
+    stored = receiver_obs[:, 1:, token_index]
+    live = th.where(heard, tokens, stored)
+    token = th.cat([receiver_obs[:, :1, token_index], live], dim=1).unsqueeze(-1)
+    return th.cat([receiver_obs[..., :token_index], token, receiver_obs[..., token_index + 1 :]], dim=-1)
 
 
 class DIALAlgorithm(RecurrentQAlgorithm):
@@ -106,11 +60,6 @@ class DIALAlgorithm(RecurrentQAlgorithm):
     :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
         small message move the receiver's input further, so a goal-dependent message forms from
         messages near 0).
-    :param mirror_exits: DIAL also learns from each replayed episode that ended with the receiver
-        stepping from the junction into an exit, relabelled through the simulator with the other
-        goal and the other exit (:func:`mirrored_exits`): the same reward, the sender's message
-        recomputed for the other goal. It shows the receiver the exit it has not tried after the
-        other message, and doubles the contrast between the goals' messages.
     """
 
     def __init__(
@@ -121,7 +70,6 @@ class DIALAlgorithm(RecurrentQAlgorithm):
         dial_batch_size: int = 32,
         dru_sigma: float = 0.5,
         message_scale: float = 5.0,
-        mirror_exits: bool = False,
         **kwargs: Any,
     ):
         if dial_buffer_size <= 0 or dial_batch_size <= 0:
@@ -133,7 +81,6 @@ class DIALAlgorithm(RecurrentQAlgorithm):
         self.dial_batch_size = dial_batch_size
         self.dru_sigma = float(dru_sigma)
         self.message_scale = float(message_scale)
-        self.mirror_exits = bool(mirror_exits)
         super().__init__(policy, env, **kwargs)
 
     @property
@@ -155,9 +102,13 @@ class DIALAlgorithm(RecurrentQAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "dial_replay_buffer"]
 
+    def _dial_keeps(self, episode: dict[str, np.ndarray]) -> bool:
+        """Whether DIAL's replay stores ``episode``: here, when the receiver heard a token in it."""
+        return bool(self.channel.heard(episode[f"obs/{AGENTS[1]}"][1:]).any())
+
     def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
         super()._store_episode(episode)
-        if episode["message_delivered"].any():
+        if self._dial_keeps(episode):
             self.dial_replay_buffer.add(episode)
 
     def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
@@ -165,16 +116,19 @@ class DIALAlgorithm(RecurrentQAlgorithm):
         if not self.dial_active:
             return actions
         actions = actions.copy()
-        actions[:, 0] = hints_from_messages(actions[:, 0], messages[AGENTS[0]].cpu().numpy())
+        actions[:, 0] = hints_from_messages(
+            actions[:, 0], messages[AGENTS[0]].cpu().numpy(), self.channel.message_actions
+        )
         return actions
 
     def _dial_unroll(self, batch: EpisodeBatch) -> dict[str, CNetOutput]:
         """The sender's unroll, then the receiver's with the sender's DRU messages as its tokens
-        after every delivered step."""
+        after every step it heard one."""
         sender = self._unroll(batch, AGENTS[0])
         tokens = dru(sender.message[:, :-1], self.dru_sigma, self.message_scale)
-        delivered = batch.extras["message_delivered"] & batch.mask
-        observations = with_live_tokens(batch.observations[AGENTS[1]], delivered, tokens)
+        receiver = batch.observations[AGENTS[1]]
+        heard = self.channel.heard(receiver[:, 1:]) & batch.mask
+        observations = with_live_tokens(receiver, heard, tokens, self.channel.token_index)
         return {AGENTS[0]: sender, AGENTS[1]: self._unroll(batch, AGENTS[1], observations)}
 
     def _dial_losses(self) -> dict[str, th.Tensor]:
@@ -183,19 +137,10 @@ class DIALAlgorithm(RecurrentQAlgorithm):
             return {}
         batch = self.dial_replay_buffer.sample(self.dial_batch_size, self._rng)
         losses = self._td_losses(batch, self._dial_unroll(batch), self.dial_replay_buffer)
-        losses = {f"dial_{name}": loss for name, loss in losses.items()}
-        return {**losses, **self._mirror_losses(batch)} if self.mirror_exits else losses
+        return {f"dial_{name}": loss for name, loss in losses.items()}
 
     def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         return {**super()._losses(batch, online), **self._dial_losses()}
-
-    def _mirror_losses(self, batch: EpisodeBatch) -> dict[str, th.Tensor]:
-        """The receiver's TD loss on the mirrored exits of ``batch`` (through the live messages)."""
-        mirrored = mirrored_exits(self.maze, batch)
-        if mirrored is None:
-            return {}
-        loss = self._td_losses(mirrored, self._dial_unroll(mirrored), self.dial_replay_buffer)
-        return {"dial_mirror_receiver_td_loss": loss[f"{AGENTS[1]}_td_loss"]}
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Both replays, DIAL's beside the main one (``replay.pkl`` -> ``replay.dial.pkl``)."""

@@ -14,7 +14,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from sb3_ctd.channel.protocol import ChannelProtocol
 from sb3_ctd.envs.actions import as_joint_action
+from sb3_ctd.envs.channel import pbmaze_channel
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze, MazeState
 from sb3_ctd.maze.mi import mi_rewards
@@ -64,6 +66,10 @@ class PBMazeEnv(gym.Env):
     ``mi_table`` (its ``p(token | sender action)``, shape ``(7, 3)``, tokens ``TOKEN_VALUES``) and
     ``message_delivered``. ``info`` is a :class:`StepInfo`, a dict that deep-copies quickly.
 
+    The learners read the env through its ``channel`` (the channel protocol, with every
+    capability: :func:`~sb3_ctd.envs.channel.pbmaze_channel`) and ``simulator_state``; ``info``'s
+    answers are for evaluation.
+
     :param config: the maze; SPBMaze when None.
     :param render_mode: ``"ansi"`` (text grid) or ``"rgb_array"`` (an image).
     """
@@ -91,6 +97,7 @@ class PBMazeEnv(gym.Env):
         )
         self.action_space = spaces.MultiDiscrete([N_ACTIONS, N_ACTIONS])
         self.state_space = spaces.Box(-1.0, 1.0, (m.state_dim,), np.float32)
+        self.channel: ChannelProtocol = pbmaze_channel(m)
         self._compile(m)
         self._s = self._r = self._goal = self._token = self._t = 0
         self._done = True
@@ -178,6 +185,11 @@ class PBMazeEnv(gym.Env):
             np.asarray(self._token, np.int8),
             np.asarray(self._t),
         )
+
+    @property
+    def simulator_state(self) -> tuple[Maze, MazeState]:
+        """The channel protocol's opaque state: the episode's maze (its decoys) and its state."""
+        return self.maze, self.maze_state
 
     @maze_state.setter
     def maze_state(self, state: MazeState) -> None:

@@ -7,9 +7,9 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_ctd.common.exploration import greedy_actions
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.ctdl.mi_shaping import MIShapingAlgorithm
-from sb3_ctd.maze.core import AGENTS
 
 
 class IQL(RecurrentQAlgorithm):
@@ -55,7 +55,7 @@ class IQL(RecurrentQAlgorithm):
 
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Greedy: IQL's exploration is all in epsilon."""
-        return np.stack([q_values[a].argmax(-1).cpu().numpy() for a in AGENTS], axis=1)
+        return greedy_actions(q_values)
 
 
 class IQLMI(MIShapingAlgorithm, IQL):

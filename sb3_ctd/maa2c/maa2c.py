@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer, FieldSpec
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.global_state import GlobalStateAlgorithm
@@ -14,7 +15,6 @@ from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.maa2c.policies import MAA2CPolicy
-from sb3_ctd.maze.core import AGENTS, Maze
 
 
 class OnPolicyEpisodeBuffer(EpisodeReplayBuffer):
@@ -31,7 +31,7 @@ class OnPolicyEpisodeBuffer(EpisodeReplayBuffer):
 
 
 class MAA2C(GlobalStateAlgorithm):
-    """Multi-agent A2C (Papoudakis et al. 2021's MAA2C) for the PBMaze agents.
+    """Multi-agent A2C (Papoudakis et al. 2021's MAA2C) for the agents of a cheap-talk env.
 
     Each agent has its own recurrent actor (the C-Net body, its outputs read as logits; no
     parameter sharing, as in the other learners), and one centralised critic ``V(s)`` of the
@@ -122,17 +122,13 @@ class MAA2C(GlobalStateAlgorithm):
         )
 
     def _setup_model(self) -> None:
-        if self.maze_config is not None and "state_dim" not in self.policy_kwargs:
-            state_dim = Maze.from_config(self.maze_config).state_dim
-            self.policy_kwargs = {**self.policy_kwargs, "state_dim": state_dim}
         super()._setup_model()
         if not isinstance(self.policy, MAA2CPolicy):
             raise ValueError(f"MAA2C needs an MAA2CPolicy (with a critic), got {type(self.policy).__name__}")
 
     def _make_episode_buffer(self, obs_dims: dict[str, int]) -> OnPolicyEpisodeBuffer:
         """Room for exactly one update's ``batch_size`` episodes."""
-        assert self.maze_config is not None
-        limit = self.maze_config.episode_limit
+        limit = self.channel.episode_limit
         size = self.batch_size * limit
         return OnPolicyEpisodeBuffer(size, limit, obs_dims, self._extra_fields(), self.device)
 

@@ -15,24 +15,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from sb3_ctd.channel.information import mutual_information_torch
 from sb3_ctd.maze.cache import per_maze, read_only
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import N_ACTIONS, Maze
 
-_TINY = 1e-12
-
-
-def mutual_information_torch(token_probs: torch.Tensor, policy: torch.Tensor) -> torch.Tensor:
-    """I(A; O) in bits for ``p(o|a)`` of shape ``(..., 7, 3)`` and ``p(a)`` of shape ``(..., 7)``.
-
-    Written as ``H(O) - H(O|A)`` with a clamped log so that the gradient with respect to ``policy``
-    is finite everywhere (tokens that cannot occur contribute exactly zero, value and gradient).
-    """
-    token_probs = token_probs.to(policy.dtype)
-    marginal = torch.einsum("...a,...ao->...o", policy, token_probs)
-    h_o = -(marginal * torch.log2(marginal.clamp_min(_TINY))).sum(-1)
-    h_o_given_a = -(token_probs * torch.log2(token_probs.clamp_min(_TINY))).sum(-1)
-    return h_o - (policy * h_o_given_a).sum(-1)
 
 
 def mutual_information(token_probs: np.ndarray, policy: np.ndarray | None = None) -> np.ndarray:

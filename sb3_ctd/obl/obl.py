@@ -1,4 +1,4 @@
-"""OBL: off-belief learning with the exact pi_0 belief of :mod:`sb3_ctd.maze.belief`."""
+"""OBL: off-belief learning with the env's exact pi_0 belief (the channel protocol's ``belief``)."""
 
 from __future__ import annotations
 
@@ -7,19 +7,12 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 
+from sb3_ctd.channel.protocol import AGENTS, BeliefTracker
+from sb3_ctd.channel.sampling import sample_categorical
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNet
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.rollout import StepContext
-from sb3_ctd.maze.belief import (
-    fictitious_states_for_receiver,
-    fictitious_states_for_sender,
-    receiver_belief_init,
-    receiver_belief_step,
-)
-from sb3_ctd.maze.core import AGENTS, Maze, MazeState
-from sb3_ctd.maze.mi import mi_rewards
-from sb3_ctd.maze.sampling import sample_categorical
 
 
 class OBL(RecurrentQAlgorithm):
@@ -40,7 +33,9 @@ class OBL(RecurrentQAlgorithm):
     branching off the target LSTM's state along the real history: fresher than the paper's targets
     precomputed at rollout time, for the same cost.
 
-    With ``reinit_decoys`` each env's belief uses its episode's decoy layout (the sender sees it).
+    The belief and the simulator its draws are stepped with are the env's (the channel protocol's
+    ``belief`` capability: on PBMaze its HMM, with each episode's decoy layout); the MI of the
+    fictitious states comes from its ``mi`` capability where the learner shapes with MI.
 
     The real behaviour is pi_1 itself; ``exploration_initial_eps`` / ``exploration_final_eps`` /
     ``exploration_decay`` (default 0: the CTD paper gives OBL no epsilon) mix epsilon-uniform play
@@ -56,12 +51,19 @@ class OBL(RecurrentQAlgorithm):
             raise ValueError("OBL's targets are its fictitious two-step returns: n_steps must be 1")
         super().__init__(policy, env, temperature=temperature, **kwargs)
 
+    required_capabilities = ("belief",)
+
     def _setup_model(self) -> None:
         super()._setup_model()
-        self._belief: dict[str, np.ndarray] | None = None
+        self._belief: BeliefTracker | None = None
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_belief"]
+
+    @property
+    def _stores_fictitious_mi(self) -> bool:
+        """Whether the fictitious states' MI rewards are stored (by the MI-shaping learners)."""
+        return False
 
     def _extra_fields(self) -> dict[str, FieldSpec]:
         fields = super()._extra_fields()
@@ -71,7 +73,8 @@ class OBL(RecurrentQAlgorithm):
             fields[f"fict_obs/{agent}"] = ((2, dim), np.dtype(np.float32))
             fields[f"fict_rewards/{agent}"] = ((2,), np.dtype(np.float32))
             fields[f"fict_dones/{agent}"] = ((2,), np.dtype(bool))
-            fields[f"fict_mi/{agent}"] = ((2,), np.dtype(np.float32))
+            if self._stores_fictitious_mi:
+                fields[f"fict_mi/{agent}"] = ((2,), np.dtype(np.float32))
         return fields
 
     # ------------------------------------------------------------------ rollout: fictitious steps
@@ -82,84 +85,45 @@ class OBL(RecurrentQAlgorithm):
         return True
 
     def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
+        extras = super()._pre_step_extras(context)
         if not self._fictitious_targets:
-            return {}
-        assert self.env is not None
-        assert self.maze_config is not None  # set up with the model
+            return extras
+        assert self.env is not None and self.channel.belief is not None  # required
         n_envs = self.env.num_envs
-        real = MazeState(*map(np.stack, zip(*self.env.get_attr("maze_state"))))
-        mazes = self.env.get_attr("maze") if self.maze_config.reinit_decoys else [self.maze] * n_envs
-        if self._belief is None or len(self._belief["receiver_prev"]) != n_envs:
-            self._belief = {
-                "alpha": receiver_belief_init(self.maze, (n_envs,)),
-                "receiver_prev": np.zeros(n_envs, dtype=np.int64),
-                "sender_prev": np.zeros(n_envs, dtype=np.int64),
-                "sender_action_prev": np.zeros(n_envs, dtype=np.int64),
-            }
-        extras: dict[str, np.ndarray] = {}
-        for maze, idx in _group_by_maze(mazes):
-            part = MazeState(*(field[idx] for field in real))
-            for name, value in self._fictitious_steps(maze, part, context, idx).items():
-                if name not in extras:
-                    extras[name] = np.zeros((n_envs, *value.shape[1:]), dtype=value.dtype)
-                extras[name][idx] = value
-            self._advance_belief(maze, part, context.actions[idx], idx)
+        if self._belief is None or getattr(self, "_belief_envs", None) != n_envs:
+            self._belief = self.channel.belief.tracker(n_envs)
+            self._belief_envs = n_envs
+        real = self._env_states()
+        extras.update(self._fictitious_steps(real, context))
+        self._belief.advance(real, context.actions)
         return extras
 
-    def _advance_belief(self, maze: Maze, real: MazeState, actions: np.ndarray, idx: np.ndarray) -> None:
-        """Filter the receiver's belief to t (it was at t-1) and remember the real cells and action."""
-        b = self._belief
-        assert b is not None  # made by _pre_step_extras
-        alpha = receiver_belief_init(maze, (len(idx),))
-        later = real.t > 0
-        if later.any():
-            alpha[later] = receiver_belief_step(
-                maze, b["alpha"][idx][later], b["receiver_prev"][idx][later], real.token[later]
-            )
-        b["alpha"][idx] = alpha
-        b["receiver_prev"][idx] = real.receiver
-        b["sender_prev"][idx] = real.sender
-        b["sender_action_prev"][idx] = actions[:, 0]
-
-    def _fictitious_steps(
-        self, maze: Maze, real: MazeState, context: StepContext, idx: np.ndarray
-    ) -> dict[str, np.ndarray]:
-        """Two fictitious steps from each agent's belief; that agent's observations, rewards, ends, MI.
+    def _fictitious_steps(self, real: Any, context: StepContext) -> dict[str, np.ndarray]:
+        """Two fictitious steps from each agent's belief; that agent's observations, rewards, ends
+        (and MI rewards, where stored).
 
         Both learners' continuations advance together, so that each network reads the fictitious
         observations it is given at one step in one call (four calls a step instead of six).
         """
-        n = len(idx)
-        b = self._belief
-        assert b is not None  # made by _pre_step_extras
-        for_sender, *_ = fictitious_states_for_sender(
-            maze, real, b["sender_prev"][idx], b["sender_action_prev"][idx], self._rng
-        )
-        for_receiver, *_ = fictitious_states_for_receiver(
-            maze, real, b["alpha"][idx], b["receiver_prev"][idx], self._rng
-        )
-        fict = [for_sender, for_receiver]  # s'_t for learner k, in AGENTS order
-        every = n == len(context.actions)  # one maze for all envs (no redrawn decoys): no row picking
-        rows = slice(None) if every else th.as_tensor(idx, device=self.device)
-        before = [(context.state_before.h[j, rows], context.state_before.c[j, rows]) for j in range(2)]
-        after = [(context.state_after.h[j, rows], context.state_after.c[j, rows]) for j in range(2)]
+        belief, tracker = self.channel.belief, self._belief
+        assert belief is not None and tracker is not None  # made by _pre_step_extras
+        n = len(context.actions)
+        fict = [tracker.sample(k, real, self._rng) for k in range(2)]  # s'_t for learner k
+        before = [(context.state_before.h[j], context.state_before.c[j]) for j in range(2)]
+        after = [(context.state_after.h[j], context.state_after.c[j]) for j in range(2)]
         # step 1: learner k's real action; its partner 1-k reads s'_t from its real state (one call
         # per network: the sender is the receiver's partner and the other way round)
         first, partner_state = [], []
         for k in range(2):
-            q_p, state = self._agent_step(1 - k, _observation(maze, AGENTS[1 - k], fict[k]), before[1 - k])
+            q_p, state = self._agent_step(1 - k, belief.observe(fict[k], 1 - k), before[1 - k])
             partner_state.append(state)
-            first.append(
-                maze.step(
-                    fict[k], *_joint(k, context.actions[idx, k], self._sample(q_p)), self._rng.random(n)
-                )
-            )
+            first.append(belief.step(fict[k], *_joint(k, context.actions[:, k], self._sample(q_p)), self._rng))
         # step 2: network j reads its learner's continuation (k = j, from the real state after o_t)
         # and its partner's (k = 1 - j, from the state after s'_t), stacked into one batch
         # [k][j]: agent j's action in learner k's continuation (each filled by the loop below)
         actions = cast(list[list[np.ndarray]], [[None, None], [None, None]])
         for j in range(2):
-            obs = np.concatenate([_observation(maze, AGENTS[j], first[k].state) for k in (j, 1 - j)])
+            obs = np.concatenate([belief.observe(first[k][0], j) for k in (j, 1 - j)])
             state = cast(
                 tuple[th.Tensor, th.Tensor],
                 tuple(th.cat([a, p]) for a, p in zip(after[j], partner_state[1 - j])),
@@ -167,22 +131,21 @@ class OBL(RecurrentQAlgorithm):
             q, _ = self._agent_step(j, obs, state)
             drawn = self._sample(q)
             actions[j][j], actions[1 - j][j] = drawn[:n], drawn[n:]
-        mi = mi_rewards(maze)
         extras: dict[str, np.ndarray] = {}
         for k, learner in enumerate(AGENTS):
-            second = maze.step(first[k].state, actions[k][0], actions[k][1], self._rng.random(n))
+            first_states, first_rewards, first_ends = first[k]
+            second_states, second_rewards, second_ends = belief.step(
+                first_states, actions[k][0], actions[k][1], self._rng
+            )
             extras[f"fict_obs/{learner}"] = np.stack(
-                [_observation(maze, learner, first[k].state), _observation(maze, learner, second.state)],
-                axis=1,
+                [belief.observe(first_states, k), belief.observe(second_states, k)], axis=1
             )
-            extras[f"fict_rewards/{learner}"] = np.stack([first[k].reward, second.reward], axis=1)
-            extras[f"fict_dones/{learner}"] = np.stack(
-                [first[k].terminated | first[k].truncated, second.terminated | second.truncated], axis=1
-            )
-            extras[f"fict_mi/{learner}"] = np.stack(
-                [mi[fict[k].sender, fict[k].receiver], mi[first[k].state.sender, first[k].state.receiver]],
-                axis=1,
-            )
+            extras[f"fict_rewards/{learner}"] = np.stack([first_rewards, second_rewards], axis=1)
+            extras[f"fict_dones/{learner}"] = np.stack([first_ends, second_ends], axis=1)
+            if self._stores_fictitious_mi:
+                mi = self.channel.mi
+                assert mi is not None  # required by the MI-shaping learners
+                extras[f"fict_mi/{learner}"] = np.stack([mi.mi(fict[k]), mi.mi(first_states)], axis=1)
         return extras
 
     def _agent_step(
@@ -223,19 +186,6 @@ class OBL(RecurrentQAlgorithm):
         alive = (~batch.extras[f"fict_dones/{agent}"]).float()
         g = self.gamma
         return rewards[..., 0] + g * alive[..., 0] * (rewards[..., 1] + g * alive[..., 1] * target_outputs)
-
-
-def _group_by_maze(mazes: list[Maze]) -> list[tuple[Maze, np.ndarray]]:
-    groups: dict[int, tuple[Maze, list[int]]] = {}
-    for i, maze in enumerate(mazes):
-        groups.setdefault(id(maze), (maze, []))[1].append(i)
-    return [(maze, np.array(idx)) for maze, idx in groups.values()]
-
-
-def _observation(maze: Maze, agent: str, state: MazeState) -> np.ndarray:
-    if agent == "sender":
-        return maze.sender_observation(state.sender, state.goal)
-    return maze.receiver_observation(state.receiver, state.token)
 
 
 def _joint(k: int, learner_action: np.ndarray, partner_action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,12 +6,12 @@ from typing import Any
 
 import torch as th
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.global_state import GlobalStateAlgorithm
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.iql.iql import IQL
-from sb3_ctd.maze.core import AGENTS, Maze
 from sb3_ctd.qmix.policies import QMixPolicy
 
 
@@ -54,11 +54,6 @@ class QMIX(GlobalStateAlgorithm, IQL):
         super().__init__(policy, env, learning_rate=learning_rate, n_steps=n_steps, **kwargs)
 
     def _setup_model(self) -> None:
-        if self.maze_config is not None and "state_dim" not in self.policy_kwargs:
-            self.policy_kwargs = {
-                **self.policy_kwargs,
-                "state_dim": Maze.from_config(self.maze_config).state_dim,
-            }
         super()._setup_model()
         if not isinstance(self.policy, QMixPolicy):
             raise ValueError(f"QMIX needs a QMixPolicy (with a mixer), got {type(self.policy).__name__}")

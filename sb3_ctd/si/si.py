@@ -7,16 +7,13 @@ from typing import Any, cast
 import numpy as np
 import torch as th
 
+from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNet
 from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import n_step_returns
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.iql.iql import IQL
-from sb3_ctd.maze.core import ACTION_TOKEN, TOKEN_VALUES
-
-#: Column of each token value in ``mi_table``: 0 -> 0, -1 -> 1, +1 -> 2.
-_TOKEN_COLUMN = {value: column for column, value in enumerate(TOKEN_VALUES)}
 
 
 def influence_reward(
@@ -26,10 +23,11 @@ def influence_reward(
 
         KL( pi_r(. | o_r^{tau*}) || sum_a' pi_s(a') sum_tau p(tau | a') pi_r(. | o_r^tau) )
 
-    :param receiver_probs: ``(n, 3, A)``: the receiver's next-step policy after each token, in the
-        order of ``mi_table``'s columns ``(0, -1, +1)``.
-    :param sender_probs: ``(n, 7)``: the sender's policy ``pi_s`` in the state acted in.
-    :param mi_table: ``(n, 7, 3)``: ``p(token | sender action)`` of that state.
+    :param receiver_probs: ``(n, K, A)``: the receiver's next-step policy after each token, in the
+        order of ``mi_table``'s columns.
+    :param sender_probs: ``(n, A_s)``: the sender's policy ``pi_s`` in the state acted in.
+    :param mi_table: ``(n, A_s, K)``: ``p(token | sender action)`` of that state (column 0:
+        nothing heard).
     :param actual_token: ``(n,)``: the column of the token the receiver actually got.
 
     A state whose channel is dead (every action sends token 0 with probability 1) gets exactly 0:
@@ -52,9 +50,10 @@ class SI(IQL):
     the receiver's policy at t+1 after the sender's actual action and its marginal over the
     sender's counterfactual actions a' ~ pi_s (:func:`influence_reward`). The counterfactuals come
     from the simulator: the receiver's next observation depends on the sender's action only
-    through the token, so ``p(token | a')`` is the step's ``info["mi_table"]``, and the receiver's
-    policy after each of the 3 tokens is its online network fed, from its recurrent state after
-    o_t, the 3 token variants of its next observation (its cell after the step is its own doing).
+    through the token, so ``p(token | a')`` is the token table of the env's MI source (the
+    channel protocol's ``mi`` capability), and the receiver's policy after each token is its
+    online network fed, from its recurrent state after o_t, the token variants of its next
+    observation (the rest of it is the receiver's own doing).
     The "actual" term is the policy after the token actually received (with a noisy booth, a
     dropped hint counts as the token 0 it produced). Both policies are Boltzmann over the online
     Q-values at the temperature (1.0): the receiver's ``pi_r``, the sender's ``pi_s``; the sender's
@@ -69,6 +68,8 @@ class SI(IQL):
     :param kwargs: see :class:`~sb3_ctd.iql.IQL`.
     """
 
+    required_capabilities = ("mi",)
+
     def __init__(self, policy, env, si_coef: float = 5.0, **kwargs: Any):
         check_non_negative(si_coef=si_coef)
         self.si_coef = float(si_coef)
@@ -77,30 +78,44 @@ class SI(IQL):
     def _extra_fields(self) -> dict[str, FieldSpec]:
         return {**super()._extra_fields(), "si_reward": ((), np.dtype(np.float32))}
 
-    def _step_extras(self, context: StepContext, infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-        return {**super()._step_extras(context, infos), "si_reward": self._influence(context, infos)}
+    def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
+        assert self.env is not None and self.channel.mi is not None  # required
+        self._token_tables = self.channel.mi.token_tables(self._env_states())
+        return super()._pre_step_extras(context)
 
-    def _influence(self, context: StepContext, infos: list[dict[str, Any]]) -> np.ndarray:
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_token_tables"]
+
+    def _step_extras(
+        self, context: StepContext, infos: list[dict[str, Any]], next_obs: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        reward = self._influence(context, infos, next_obs[AGENTS[1]])
+        return {**super()._step_extras(context, infos, next_obs), "si_reward": reward}
+
+    def _influence(
+        self, context: StepContext, infos: list[dict[str, Any]], receiver_next: np.ndarray
+    ) -> np.ndarray:
         """The influence reward of each env's step (0 on the step that ends its episode)."""
         n = len(infos)
-        maze = self.maze
-        cells = np.array([maze.receiver_cell(*info["receiver_pos"]) for info in infos])
-        variants = maze.receiver_observation(cells[:, None], np.array(TOKEN_VALUES)[None, :])  # (n, 3, d)
+        channel = self.channel
+        values = np.array(channel.token_values, dtype=np.float32)
+        variants = np.repeat(receiver_next[:, None], len(values), axis=1)  # (n, K, d)
+        variants[..., channel.token_index] = values
         # the receiver's (h, c), each row once per token
         state = cast(
             tuple[th.Tensor, th.Tensor],
-            tuple(x[1].repeat_interleave(len(TOKEN_VALUES), dim=0) for x in context.state_after),
+            tuple(x[1].repeat_interleave(len(values), dim=0) for x in context.state_after),
         )
         with th.no_grad():
-            obs = th.as_tensor(variants.reshape(n * len(TOKEN_VALUES), -1), device=self.device)
-            q_receiver = cast(CNet, self.policy.q_net["receiver"]).step(obs, state).q_values
-            receiver_probs = self.policy.probabilities(q_receiver).view(n, len(TOKEN_VALUES), -1)
-            sender_probs = self.policy.probabilities(context.q_values["sender"])
-        delivered = np.array([bool(info["message_delivered"]) for info in infos])
-        tokens = ACTION_TOKEN[context.actions[:, 0]] * delivered
-        actual = np.array([_TOKEN_COLUMN[int(token)] for token in tokens])
-        table = np.stack([info["mi_table"] for info in infos])
-        reward = influence_reward(receiver_probs.cpu().numpy(), sender_probs.cpu().numpy(), table, actual)
+            obs = th.as_tensor(variants.reshape(n * len(values), -1), device=self.device)
+            q_receiver = cast(CNet, self.policy.q_net[AGENTS[1]]).step(obs, state).q_values
+            receiver_probs = self.policy.probabilities(q_receiver).view(n, len(values), -1)
+            sender_probs = self.policy.probabilities(context.q_values[AGENTS[0]])
+        heard = receiver_next[:, channel.token_index]
+        actual = np.abs(heard[:, None] - values[None, :]).argmin(-1)
+        reward = influence_reward(
+            receiver_probs.cpu().numpy(), sender_probs.cpu().numpy(), self._token_tables, actual
+        )
         ended = np.array([bool(info.get("terminal_observation") is not None) for info in infos])
         return np.where(ended, 0.0, reward).astype(np.float32)
 

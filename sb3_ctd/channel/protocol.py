@@ -1,0 +1,200 @@
+"""The channel protocol: the one interface between a cheap-talk env and the learners.
+
+A cheap-talk env has two agents, a *sender* and a *receiver* (:data:`AGENTS`, the keys of its
+``Dict`` observation and the order of its ``MultiDiscrete`` joint action), and a channel: some
+of the sender's actions (:attr:`ChannelProtocol.message_actions`) send a token that, where the
+channel works, the receiver hears in one entry of its flat observation
+(:attr:`ChannelProtocol.token_index`: 0 when nothing is heard, -1 or +1 for the first or second
+message action). The env says so through a ``channel`` attribute holding a
+:class:`ChannelProtocol`; a learner reads that, what the agents observe and the team reward,
+nothing else.
+
+Beyond the channel's shape, an env may offer capabilities, each optional:
+
+- ``mi`` (:class:`MISource`): the exact ``p(token | sender action)`` and MI of a batch of states;
+- ``belief`` (:class:`ExactBelief`): an exact belief sampler with a simulator of batches of
+  states, for OBL's fictitious steps;
+- ``global_state`` (:class:`GlobalState`): a global state vector, for centralised learners;
+- ``listener_key`` (:class:`ListenerKey`): a key of the receiver's observation (its position),
+  for count-based bonuses.
+
+States are the env's own, opaque to the learners: each env returns its current one from
+``simulator_state`` and :meth:`ChannelProtocol.states` stacks those of a VecEnv into the batch
+the capabilities take. A learner that needs a capability an env lacks refuses the env when it
+is built (:meth:`ChannelProtocol.require`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import torch as th
+
+#: The two agents of a cheap-talk env, in the order of its joint actions ``(sender, receiver)``.
+AGENTS = ("sender", "receiver")
+
+
+class MISource(Protocol):
+    """The exact channel of a batch of states."""
+
+    def token_tables(self, states: Any) -> np.ndarray:
+        """``p(token | sender action)`` of each state, ``(n, n_sender_actions, n_tokens)``; the
+        columns are :attr:`ChannelProtocol.token_values` in order."""
+        ...
+
+    def mi(self, states: Any) -> np.ndarray:
+        """The MI reward of each state, ``(n,)`` bits: I(A^1; O^2) of its token table under a
+        uniform sender action."""
+        ...
+
+
+class BeliefTracker(Protocol):
+    """Each env's belief over the state given one agent's history, for the envs of one VecEnv."""
+
+    def sample(self, agent_index: int, states: Any, rng: np.random.Generator) -> Any:
+        """For each env, a state ``s'_t`` drawn from agent ``agent_index``'s belief given its
+        history up to the real state in ``states`` (the partner's past play drawn from OBL's pi_0)."""
+        ...
+
+    def advance(self, states: Any, actions: np.ndarray) -> None:
+        """Take in the real states ``states`` and the joint actions ``(n, 2)`` taken in them."""
+        ...
+
+
+class ExactBelief(Protocol):
+    """An exact belief sampler and the simulator its samples are stepped with."""
+
+    def tracker(self, n_envs: int) -> BeliefTracker:
+        """A fresh tracker for ``n_envs`` envs."""
+        ...
+
+    def observe(self, states: Any, agent_index: int) -> np.ndarray:
+        """Agent ``agent_index``'s observation of each state, ``(n, obs_dim)`` float32."""
+        ...
+
+    def step(
+        self, states: Any, sender_actions: np.ndarray, receiver_actions: np.ndarray, rng: np.random.Generator
+    ) -> tuple[Any, np.ndarray, np.ndarray]:
+        """Step each state with the joint action: ``(next states, rewards (n,), episode ends (n,))``."""
+        ...
+
+
+class GlobalState(Protocol):
+    """The global state vector of a batch of states."""
+
+    dim: int
+
+    def of(self, states: Any) -> np.ndarray:
+        """``(n, dim)`` float32: the global state of each state."""
+        ...
+
+    def after_step(self, states: Any, actions: np.ndarray, infos: Sequence[dict[str, Any]]) -> np.ndarray:
+        """``(n, dim)`` float32: the global state each env reached from ``states`` by ``actions``
+        (a finished env has already reset: its step's ``infos`` say where it ended)."""
+        ...
+
+
+class ListenerKey(Protocol):
+    """A discrete key of the receiver's observation, for counts."""
+
+    n_keys: int
+
+    def __call__(self, receiver_obs: th.Tensor) -> th.Tensor:
+        """``(...)`` long in ``[0, n_keys)`` for observations ``(..., obs_dim)``."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class ChannelProtocol:
+    """What a cheap-talk env tells the learners (see the module's docstring).
+
+    :param n_actions: each agent's number of actions ``(sender, receiver)``.
+    :param message_actions: the sender's two message actions, sending the tokens -1 and +1.
+    :param token_index: the entry of the receiver's flat observation that carries what it hears.
+    :param token_values: the values that entry takes, in the order of the token tables' columns
+        (the first: nothing heard, 0).
+    :param episode_limit: the most steps an episode has.
+    :param identity: what makes two envs the same task (compared with ``==``, saved with a
+        model, so that a model refuses an env of another task).
+    :param stack: the batch of states of a sequence of the envs' ``simulator_state``.
+    :param mi: the exact MI source, where the env offers one.
+    :param belief: the exact belief sampler, where the env offers one.
+    :param global_state: the global state, where the env offers one.
+    :param listener_key: a key of the receiver's observation, where the env offers one.
+    """
+
+    n_actions: tuple[int, int]
+    message_actions: tuple[int, int]
+    token_index: int
+    token_values: tuple[float, ...]
+    episode_limit: int
+    identity: Any
+    stack: Callable[[Sequence[Any]], Any] | None = None
+    mi: MISource | None = None
+    belief: ExactBelief | None = None
+    global_state: GlobalState | None = None
+    listener_key: ListenerKey | None = None
+
+    agents = AGENTS
+
+    @property
+    def capabilities(self) -> tuple[str, ...]:
+        """The names of the capabilities this env offers."""
+        names = ("mi", "belief", "global_state", "listener_key")
+        return tuple(name for name in names if getattr(self, name) is not None)
+
+    def require(self, needed_by: str, *names: str) -> None:
+        """Refuse, in one line, an env that lacks one of the capabilities ``names``."""
+        missing = [name for name in names if getattr(self, name) is None]
+        if missing:
+            offered = ", ".join(self.capabilities) or "none"
+            raise ValueError(
+                f"{needed_by} needs the env's {' and '.join(missing)} capability of the channel "
+                f"protocol; this env offers: {offered}"
+            )
+
+    def states(self, env: Any) -> Any:
+        """The batch of the current states of a VecEnv's envs (their ``simulator_state``)."""
+        if self.stack is None:
+            raise ValueError("this env offers no simulator states (ChannelProtocol.stack is None)")
+        return self.stack(env.get_attr("simulator_state"))
+
+    def heard(self, receiver_obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+        """Whether each receiver observation ``(..., obs_dim)`` carries a token, ``(...)`` bool."""
+        return receiver_obs[..., self.token_index] != 0
+
+
+def channel_of(env: Any, needed_by: str = "sb3-ctd", identity: Any = None) -> ChannelProtocol:
+    """The channel protocol of a (wrapped) env or VecEnv, or a one-line ``ValueError``: when an env
+    has none, when a VecEnv's envs are of different tasks, or, with ``identity``, when they are not
+    of that task (a model's: build a new model for another one)."""
+    try:
+        channels = env.get_attr("channel") if hasattr(env, "get_attr") else [env.get_wrapper_attr("channel")]
+    except AttributeError:
+        channels = [None]
+    if not all(isinstance(channel, ChannelProtocol) for channel in channels):
+        raise ValueError(
+            f"{needed_by} needs a cheap-talk env with a `channel` (sb3_ctd.channel.ChannelProtocol), "
+            "e.g. gym.make('sb3_ctd/SPBMaze-v0')"
+        )
+    first = channels[0]
+    if any(channel.identity != first.identity for channel in channels[1:]):
+        raise ValueError(
+            f"{needed_by} learns one task: the envs of this VecEnv differ "
+            f"({_difference(first.identity, next(c.identity for c in channels if c.identity != first.identity))})"
+        )
+    if identity is not None and first.identity != identity:
+        raise ValueError(
+            f"the env differs from the model's ({_difference(identity, first.identity)}): "
+            f"{needed_by} learns the task it was built for; build a new model for another one"
+        )
+    return first
+
+
+def _difference(a: Any, b: Any) -> str:
+    """What differs between two identities, as they describe it (``a.difference(b)``) or in full."""
+    difference = getattr(a, "difference", None)
+    return difference(b) if callable(difference) else f"{a!r} != {b!r}"
