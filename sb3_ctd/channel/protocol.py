@@ -85,7 +85,10 @@ class ExactBelief(Protocol):
 class GlobalState(Protocol):
     """The global state vector of a batch of states."""
 
-    dim: int
+    @property
+    def dim(self) -> int:
+        """The length of the global state vector."""
+        ...
 
     def of(self, states: Any) -> np.ndarray:
         """``(n, dim)`` float32: the global state of each state."""
@@ -100,7 +103,10 @@ class GlobalState(Protocol):
 class ListenerKey(Protocol):
     """A discrete key of the receiver's observation, for counts."""
 
-    n_keys: int
+    @property
+    def n_keys(self) -> int:
+        """The number of keys."""
+        ...
 
     def __call__(self, receiver_obs: th.Tensor) -> th.Tensor:
         """``(...)`` long in ``[0, n_keys)`` for observations ``(..., obs_dim)``."""
@@ -181,10 +187,10 @@ def channel_of(env: Any, needed_by: str = "sb3-ctd", identity: Any = None) -> Ch
             "e.g. gym.make('sb3_ctd/SPBMaze-v0')"
         )
     first = channels[0]
-    if any(channel.identity != first.identity for channel in channels[1:]):
+    other = next((c.identity for c in channels[1:] if c.identity != first.identity), None)
+    if other is not None:
         raise ValueError(
-            f"{needed_by} learns one task: the envs of this VecEnv differ "
-            f"({_difference(first.identity, next(c.identity for c in channels if c.identity != first.identity))})"
+            f"{needed_by} learns one task: the envs of this VecEnv differ ({_difference(first.identity, other)})"
         )
     if identity is not None and first.identity != identity:
         raise ValueError(

@@ -1,8 +1,9 @@
 """The recurrent multi-agent learner base that every learner of the package extends.
 
 :class:`RecurrentMultiAgentAlgorithm` adds to the episode loop
-(:class:`~sb3_ctd.common.rollout.EpisodeRolloutAlgorithm`) the C-Net policy, the maze the learner
-reads (the env's channel protocol, :mod:`sb3_ctd.channel.protocol`), the buffer its updates sample (:meth:`_make_episode_buffer`: a replay in the
+(:class:`~sb3_ctd.common.rollout.EpisodeRolloutAlgorithm`) the C-Net policy, the env's channel
+protocol the learner reads (:mod:`sb3_ctd.channel.protocol`), the buffer its updates sample
+(:meth:`_make_episode_buffer`: a replay in the
 Q-learners, :class:`~sb3_ctd.common.q_learning.RecurrentQAlgorithm`; an on-policy batch in MAA2C)
 and the update. Each gradient update is one *joint* update of all agents: every agent's online
 network is unrolled over the sampled episodes first, then one loss hook sees all of their outputs
@@ -27,7 +28,6 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.channel.protocol import AGENTS, ChannelProtocol, channel_of
-
 from sb3_ctd.common.buffers import (
     EpisodeBatch,
     EpisodeCollector,
@@ -145,7 +145,8 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         if policy_kwargs and "temperature" in policy_kwargs:
             raise ValueError("set the temperature as the algorithm's `temperature`, not in policy_kwargs")
         if env is None and _init_setup_model:
-            raise ValueError(f"{type(self).__name__} needs an env (load a saved model with {type(self).__name__}.load)")
+            name = type(self).__name__
+            raise ValueError(f"{name} needs an env (load a saved model with {name}.load)")
         if env is not None:
             env = maybe_make_env(env, verbose)
             self._check_channel(env)  # before SB3's own checks of the spaces: one clear line
@@ -229,8 +230,8 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         if self.env is not None:
             self.channel = self._env_channel()
             self.env_identity = self.channel.identity
-        elif "channel_shape" in self.__dict__:
-            self.channel = self.channel_shape
+        elif "channel_shape" in self.__dict__:  # saved with the model
+            self.channel = cast(ChannelProtocol, self.__dict__["channel_shape"])
         else:  # a 0.1 model loaded without an env: its task's layout (token last, hints last)
             n_actions = tuple(int(n) for n in self.action_space.nvec)
             self.channel = ChannelProtocol(
@@ -290,7 +291,7 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self.channel = self._env_channel(wrapped)
         super().set_env(env, force_reset=force_reset)
 
-    def learn(self: SelfAlgorithm, *args: Any, **kwargs: Any) -> SelfAlgorithm:  # type: ignore[override]
+    def learn(self: SelfAlgorithm, *args: Any, **kwargs: Any) -> SelfAlgorithm:
         """:meth:`EpisodeRolloutAlgorithm.learn`, refusing a model without an env in one line."""
         if self.env is None:
             raise ValueError(

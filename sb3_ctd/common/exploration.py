@@ -140,8 +140,10 @@ class ExplorationMixin(BaseAlgorithm):
 
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """The policy the behaviour follows when it does not explore: softmax(Q / temperature)."""
-        probs = th.stack([self.policy.probabilities(q_values[a]) for a in AGENTS], dim=1)
-        return sample_categorical(probs.cpu().numpy(), self._rng)
+        n_envs = len(q_values[AGENTS[0]])
+        uniforms = self._rng.random((n_envs, len(AGENTS)))  # one draw per env and agent, row-major
+        probs = [self.policy.probabilities(q_values[a]).cpu().numpy() for a in AGENTS]
+        return np.stack([sample_categorical(p, uniforms[:, k]) for k, p in enumerate(probs)], axis=1)
 
     def _select_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
         """Behaviour policy: :meth:`_exploit_actions`, each agent's action replaced by a uniform one

@@ -6,6 +6,7 @@ from typing import Any, cast
 
 import numpy as np
 import torch as th
+import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
@@ -13,6 +14,14 @@ from torch import nn
 
 from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.cnet import CNet, LSTMStates, hints_from_messages
+
+
+def stack_agents(q_values: dict[str, th.Tensor]) -> th.Tensor:
+    """Both agents' Q-values ``(n, 2, max n_actions)``; an agent with fewer actions is padded
+    with -inf (probability 0, never the argmax)."""
+    width = max(q.shape[-1] for q in q_values.values())
+    padded = [F.pad(q_values[a], (0, width - q_values[a].shape[-1]), value=-th.inf) for a in AGENTS]
+    return th.stack(padded, dim=1)
 
 
 class MlpLstmPolicy(BasePolicy):
@@ -71,9 +80,9 @@ class MlpLstmPolicy(BasePolicy):
         self.n_actions = [int(n) for n in action_space.nvec]
         self.message_hints = bool(message_hints)
         n_sender = self.n_actions[0]
-        self.message_actions = (
-            (n_sender - 2, n_sender - 1) if message_actions is None else tuple(int(a) for a in message_actions)
-        )
+        if message_actions is None:
+            message_actions = (n_sender - 2, n_sender - 1)
+        self.message_actions = (int(message_actions[0]), int(message_actions[1]))
         self.mi_value_head = bool(mi_value_head)
         self.q_net = self._make_networks()
         self.q_net_target = self._make_networks()
@@ -261,7 +270,7 @@ class MlpLstmPolicy(BasePolicy):
         obs_tensor, lstm_state, starts, vectorized = self._prepare(observation, state, episode_start)
         with th.no_grad():
             q, messages, new_state = self.step(obs_tensor, lstm_state, starts)
-            q_values = th.stack([q[a] for a in AGENTS], dim=1)  # (n, 2, n_actions)
+            q_values = stack_agents(q)  # (n, 2, n_actions)
             probs = self.probabilities(q_values)
         return (
             probs.cpu().numpy(),

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.type_aliases import GymEnv, Schedule
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch
@@ -247,7 +248,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self._check_removed_options()
         super()._setup_model()
         self.policy.mi_in_q_values = self.stage == DISCOVERY  # a loaded model is in its stage
-        self._check_env = None
+        self._check_env: DummyVecEnv | None = None
 
     def _check_removed_options(self) -> None:
         """A model saved by an earlier version keeps loading if it was trained as this version
@@ -393,7 +394,8 @@ class CTDUL(DIALAlgorithm, CTDL):
         if self.uses_mi and self.delivery_bonus:
             high = (batch.extras["mi"] >= self.high_mi) & batch.mask
             origin = 0 if self.mi_origin is None else self.mi_origin
-            bonus = one_shot_bonuses(first_steps(high), self.delivery_bonus, self.channel.episode_limit, origin)
+            limit = self.channel.episode_limit
+            bonus = one_shot_bonuses(first_steps(high), self.delivery_bonus, limit, origin)
         if agent_index == 1 and self.listener_counts is not None:  # the receiver's targets only
             key = self.channel.listener_key
             assert key is not None  # required

@@ -144,7 +144,11 @@ class PBMazeBelief:
         return states.values(lambda m, s, _: m.receiver_observation(s.receiver, s.token))
 
     def step(
-        self, states: PBMazeStates, sender_actions: np.ndarray, receiver_actions: np.ndarray, rng: np.random.Generator
+        self,
+        states: PBMazeStates,
+        sender_actions: np.ndarray,
+        receiver_actions: np.ndarray,
+        rng: np.random.Generator,
     ) -> tuple[PBMazeStates, np.ndarray, np.ndarray]:
         uniforms = rng.random(len(states.state.t))
         results: dict[int, Any] = {}

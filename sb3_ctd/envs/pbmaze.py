@@ -186,11 +186,6 @@ class PBMazeEnv(gym.Env):
             np.asarray(self._t),
         )
 
-    @property
-    def simulator_state(self) -> tuple[Maze, MazeState]:
-        """The channel protocol's opaque state: the episode's maze (its decoys) and its state."""
-        return self.maze, self.maze_state
-
     @maze_state.setter
     def maze_state(self, state: MazeState) -> None:
         """Put the episode in ``state`` (scalars or 0-d arrays): to probe a policy from a chosen state.
@@ -210,6 +205,11 @@ class PBMazeEnv(gym.Env):
             raise ValueError(f"maze_state: t must be in [0, {self.config.episode_limit}), got {t}")
         self._s, self._r, self._goal, self._token, self._t = s, r, goal, token, t
         self._done = False
+
+    @property
+    def simulator_state(self) -> tuple[Maze, MazeState]:
+        """The channel protocol's opaque state: the episode's maze (its decoys) and its state."""
+        return self.maze, self.maze_state
 
     def state(self) -> np.ndarray:
         """Global state vector for centralised learners (QMIX, MAA2C), see :meth:`Maze.global_state`."""

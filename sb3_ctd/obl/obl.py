@@ -117,7 +117,8 @@ class OBL(RecurrentQAlgorithm):
         for k in range(2):
             q_p, state = self._agent_step(1 - k, belief.observe(fict[k], 1 - k), before[1 - k])
             partner_state.append(state)
-            first.append(belief.step(fict[k], *_joint(k, context.actions[:, k], self._sample(q_p)), self._rng))
+            joint = _joint(k, context.actions[:, k], self._sample(q_p))
+            first.append(belief.step(fict[k], *joint, self._rng))
         # step 2: network j reads its learner's continuation (k = j, from the real state after o_t)
         # and its partner's (k = 1 - j, from the state after s'_t), stacked into one batch
         # [k][j]: agent j's action in learner k's continuation (each filled by the loop below)

@@ -13,37 +13,23 @@ from sb3_ctd import CTDUL
 from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.common.targets import lambda_returns, n_step_returns
 from sb3_ctd.ctdul.ctdul import REMOVED_OPTIONS
-from sb3_ctd.ctdul.rewards import delivery_bonuses, first_deliveries, listener_bonuses, listener_keys
+from sb3_ctd.ctdul.rewards import first_steps, listener_bonuses, listener_keys, one_shot_bonuses
 
 
-def test_delivery_bonuses_pay_the_first_delivery_by_the_time_left():
-    delivered = th.tensor([[0, 1, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0]]).bool()
-    paid = delivery_bonuses(delivered, 0.5, episode_limit=10)
+def test_one_shot_bonuses_pay_the_first_high_mi_step_by_the_time_left():
+    high = th.tensor([[0, 1, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0]]).bool()
+    paid = one_shot_bonuses(first_steps(high), 0.5, episode_limit=10)
     expected = th.zeros(4, 5)
     expected[0, 1], expected[2, 2], expected[3, 3] = 0.45, 0.4, 0.35  # 0.5 x (1 - step / 10), once
     th.testing.assert_close(paid, expected)
-    from_fastest = delivery_bonuses(delivered, 0.5, episode_limit=10, first_step=2)
+    from_origin = one_shot_bonuses(first_steps(high), 0.5, episode_limit=10, origin=2)
     expected[0, 1], expected[2, 2], expected[3, 3] = 0.5, 0.5, 0.5 * (1 - 1 / 8)  # full until step 2
-    th.testing.assert_close(from_fastest, expected)
+    th.testing.assert_close(from_origin, expected)
 
 
-def test_the_fastest_delivery_step_is_where_a_scripted_pair_delivers():
-    env = spbmaze()
-    obs, _ = env.reset(seed=0)
-    pair, state, start, delivered_on = Pair(), None, np.array([True]), []
-    for step in range(20):
-        actions, state = pair.predict({k: v[None] for k, v in obs.items()}, state, start)
-        obs, _, terminated, truncated, info = env.step(actions[0])
-        start = np.array([False])
-        delivered_on += [step] if info["message_delivered"] else []
-        if terminated or truncated:
-            break
-    assert delivered_on[0] == env.unwrapped.maze.fastest_delivery_step == 3
-
-
-def test_first_deliveries():
-    delivered = th.tensor([[False, True, True, False], [False, False, False, False]])
-    assert first_deliveries(delivered).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
+def test_first_steps():
+    flags = th.tensor([[False, True, True, False], [False, False, False, False]])
+    assert first_steps(flags).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
 
 
 def _receiver_obs(n_cells: int, cells: list[int], tokens: list[int]) -> th.Tensor:
@@ -56,11 +42,12 @@ def _receiver_obs(n_cells: int, cells: list[int], tokens: list[int]) -> th.Tenso
 def test_listener_keys_pair_the_last_heard_token_with_the_cell():
     obs = _receiver_obs(4, cells=[0, 1, 1, 2, 3, 3], tokens=[0, 0, 1, 0, -1, 0])
     # o_1: no token yet; o_2: +1 on cell 1; o_3: +1 remembered on cell 2; o_4, o_5: -1 on cell 3
-    assert listener_keys(obs, 4).tolist() == [-1, 3, 5, 6, 6]
-    assert listener_keys(th.stack([obs, obs]), 4).shape == (2, 5)  # batch-first
+    cells = th.tensor([0, 1, 1, 2, 3, 3])
+    assert listener_keys(obs, cells, -1).tolist() == [-1, 3, 5, 6, 6]
+    assert listener_keys(th.stack([obs, obs]), th.stack([cells, cells]), -1).shape == (2, 5)  # batch-first
     counts = th.zeros(8)
     counts[3], counts[6] = 4.0, 100.0
-    paid = listener_bonuses(listener_keys(obs, 4), counts, 0.1)
+    paid = listener_bonuses(listener_keys(obs, cells, -1), counts, 0.1)
     th.testing.assert_close(paid, th.tensor([0.0, 0.05, 0.1, 0.01, 0.01]))  # 0.1 / sqrt(max(N, 1))
 
 
@@ -73,8 +60,10 @@ def test_the_listener_bonus_counts_utilization_steps_and_pays_the_receiver_only(
     before = len(model.replay_buffer)
     model.learn(400, reset_num_timesteps=False)
     batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
-    n_cells = model.maze.n_receiver_cells
-    keys = listener_keys(batch.observations["receiver"], n_cells)
+    key = model.channel.listener_key
+    n_cells = key.n_keys
+    receiver = batch.observations["receiver"]
+    keys = listener_keys(receiver, key(receiver), model.channel.token_index)
     counted = (keys >= 0) & batch.mask  # the steps of the stored episodes, not their padding
     after_switch = keys[before:][counted[before:]].numpy()
     assert model.listener_counts is not None and len(after_switch) > 0
@@ -103,23 +92,21 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     model.learning_starts = 10**6
     model.learn(400)
     batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
-    assert batch.extras["message_delivered"].any()  # random play from the booths delivers
+    high = (batch.extras["mi"] >= model.high_mi) & batch.mask
+    assert high[:, 0].all()  # on_booths: both agents start on their booths, the channel live
+    assert model.mi_origin == 0  # the earliest high-MI step seen
     discovery = model._rewards(batch)
     th.testing.assert_close(discovery, batch.rewards + 2.0 * batch.extras["mi"])
     assert model._target_outputs(batch, 0).shape == batch.rewards.shape  # OBL's bootstrap per step
     model.start_utilization()
-    delivered = batch.extras["message_delivered"] & batch.mask
     left = 1 - th.arange(batch.rewards.shape[1]) / 20
-    for agent_index in (None, 0, 1):  # the same team reward for both, no MI after the switch
+    for agent_index in (None, 0, 1):  # the same team reward for both, no MI reward after the switch
         th.testing.assert_close(
-            model._rewards(batch, agent_index), batch.rewards + 0.5 * first_deliveries(delivered) * left
+            model._rewards(batch, agent_index), batch.rewards + 0.5 * first_steps(high) * left
         )
-    assert model.maze.fastest_delivery_step == 0  # on_booths: both agents start on their booths
-    model.maze.__dict__["fastest_delivery_step"] = 2  # as on a maze whose booths are 2 steps away
-    from_fastest = 1 - (th.arange(batch.rewards.shape[1]) - 2).clamp_min(0) / 18
-    paid = batch.rewards + 0.5 * first_deliveries(delivered) * from_fastest
-    th.testing.assert_close(model._rewards(batch), paid)
-    del model.maze.__dict__["fastest_delivery_step"]
+    model.mi_origin = 2  # as if high MI had been reached 2 steps in at the earliest
+    from_origin = 1 - (th.arange(batch.rewards.shape[1]) - 2).clamp_min(0) / 18
+    th.testing.assert_close(model._rewards(batch), batch.rewards + 0.5 * first_steps(high) * from_origin)
     assert model._target_outputs(batch, 0).shape == (*batch.rewards.shape, 7)  # Q-values of o_{t+1}
     q_online = th.randn(*batch.rewards.shape[:1], batch.rewards.shape[1] + 1, 7)
     target_q = th.randn(*batch.rewards.shape, 7)
@@ -127,6 +114,34 @@ def test_ctdul_targets_and_rewards_change_with_the_stage():
     next_value = target_q.gather(-1, q_online[:, 1:].argmax(-1, keepdim=True)).squeeze(-1)
     want = lambda_returns(model._rewards(batch, 0), batch.dones, next_value, model.gamma, 0.8)
     th.testing.assert_close(model._td_targets(batch, 0, q_online, target_q), want)
+
+
+def test_without_mi_ctdul_uses_no_mi_derived_signal():
+    """beta = kappa = 0 (OBL+DIAL): no MI stored, no bonus, a fixed switch, DIAL's own replay rule."""
+    model = CTDUL(
+        "MlpLstmPolicy", on_booths(), seed=0, beta=0.0, kappa=0.0, n_discovery_episodes=30, **QUICK_CTDUL
+    )
+    model.switch_check_freq = 5
+    model.greedy_high_mi_fraction = lambda: pytest.fail("the switch read MI")  # type: ignore[method-assign]
+    model.learn(1500)
+    assert model.stage == "utilization" and model.switch_episode == 30  # the fixed switch
+    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    assert "mi" not in batch.extras and model.mi_origin is None
+    assert model.listener_counts is not None  # the listener bonus is not MI-derived: it stays
+    th.testing.assert_close(model._rewards(batch, 0), batch.rewards)  # no one-shot bonus
+    dial = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
+    assert model.channel.heard(dial.observations["receiver"][:, 1:]).any(-1).all()  # DIAL's rule
+
+
+def test_dials_replay_holds_the_episodes_in_which_high_mi_was_observed():
+    model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, n_discovery_episodes=10**6, **QUICK_CTDUL)
+    model.learn(1500)
+    stored = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
+    high = ((stored.extras["mi"] >= model.high_mi) & stored.mask).any(-1)
+    assert 0 < int(high.sum()) < len(high)  # some episodes reach a booth pair, some do not
+    assert len(model.dial_replay_buffer) == int(high.sum())
+    dial = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
+    assert ((dial.extras["mi"] >= model.high_mi) & dial.mask).any(-1).all()
 
 
 def test_ctdul_takes_only_its_documented_parameters():
@@ -150,7 +165,7 @@ def test_a_model_trained_with_a_removed_option_is_refused_by_name(tmp_path, name
         CTDUL.load(tmp_path / "old.zip")
 
 
-def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
+def test_ctdul_auto_switch_waits_for_consistent_greedy_high_mi():
     model = CTDUL(
         "MlpLstmPolicy",
         spbmaze(),
@@ -161,7 +176,7 @@ def test_ctdul_auto_switch_waits_for_consistent_greedy_deliveries():
     )
     model.switch_check_freq = 5  # a class attribute, here set on the model
     fractions = iter([0.6, 0.2, 0.7, 0.9])
-    model.greedy_delivery_fraction = lambda: next(fractions)
+    model.greedy_high_mi_fraction = lambda: next(fractions)
     model.learn(1500, callback=None)
     assert model.stage == "utilization"
     assert model._switch_checks == [0.6, 0.2, 0.7, 0.9] and model.switch_episode == 20
