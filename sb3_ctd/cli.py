@@ -7,10 +7,11 @@
     sb3-ctd experiment heatmap --out outputs/heatmap
 
 This module parses and prints; :func:`sb3_ctd.training.train_run` and the experiments do the
-work. User errors (an unknown algorithm or env, a model that does not fit the env, a missing or
-corrupt file) print one line on stderr and exit with status 2; Ctrl-C during training saves a
-checkpoint, prints the command that resumes it and exits with status 130. The training loop itself
-is not guarded, so a bug there still shows its traceback (after a checkpoint is saved).
+work. User errors (an unknown algorithm or env, a bad setting, a model that does not fit the env,
+a missing or corrupt file, an output path that cannot be written, a full disk) print one line on
+stderr and exit with status 2; Ctrl-C saves a checkpoint during training, prints the command that
+resumes it and exits with status 130 (quietly at any other time). The training loop itself is not
+guarded, so a bug there still shows its traceback (after a checkpoint is saved).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from sb3_ctd.maze.core import ACTION_NAMES
 from sb3_ctd.registry.algorithms import ALGORITHMS
 from sb3_ctd.registry.envs import make_env
 from sb3_ctd.registry.loader import load_model
+from sb3_ctd.run_directory import check_output_dir, file_error
 from sb3_ctd.settings import PROG, SettingsError, TrainSettings, add_arguments, flag, from_args, parse_kwargs
 from sb3_ctd.training import MAX_EVAL_ENVS, TrainingInterrupted, interrupt_on_signals, train_run
 
@@ -80,9 +82,12 @@ def _train(args: argparse.Namespace) -> int:
             "not retraining (use another --out to train again, or a larger budget to continue)"
         )
     else:
+        unit, asked = settings.budget
+        extra = result.episodes - asked if unit == "episodes" and result.episodes > asked else 0
+        more = f"; {asked} were asked: {extra} more ended on the same last step" if extra else ""
         print(
             f"{result.out}: trained {result.algorithm} for {result.episodes} episodes "
-            f"({result.timesteps} steps) in {format_duration(result.wall_time_s)}"
+            f"({result.timesteps} steps) in {format_duration(result.wall_time_s)}{more}"
         )
     return 0
 
@@ -129,6 +134,7 @@ def _analyze(args: argparse.Namespace) -> int:
 
     if args.episodes < 1:
         raise SettingsError("--episodes must be >= 1")
+    check_output_dir(args.out)  # before the analysis, not after it
     config = None
     if args.env_id is not None:
         env_kwargs = parse_kwargs(args.env_kwargs, "env_kwargs")
@@ -262,22 +268,30 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0, or 2 for a user error)."""
+    """Run the command line; returns the exit status: 0, 2 for a user error (one line on
+    stderr: a bad setting or path, a file that cannot be read or written) or 130 for Ctrl-C."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if args.command in ("experiment", "reproduce"):
-        args.experiment_args = extra
-    elif extra:
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    args.argv = argv
-    th.set_num_threads(1)  # one process per seed on a small machine: threads only contend
     try:
+        parser = build_parser()
+        args, extra = parser.parse_known_args(argv)
+        if args.command in ("experiment", "reproduce"):
+            args.experiment_args = extra
+        elif extra:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.argv = argv
+        th.set_num_threads(1)  # one process per seed on a small machine: threads only contend
         with interrupt_on_signals():  # SIGTERM stops a command as Ctrl-C does
             return args.handler(args)
     except SettingsError as error:  # it names a setting's field: the user typed its flag
-        print(f"{PROG}: error: {' '.join(error.render(flag).split())}", file=sys.stderr)
-        return 2
+        return _error(error.render(flag))
+    except OSError as error:  # a file an experiment or the analysis writes (train's say more)
+        return _error(file_error(error).render(flag))
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted; the same command resumes (finished runs are kept)", file=sys.stderr)
         return EXIT_INTERRUPTED
+
+
+def _error(message: str) -> int:
+    """Print ``message`` as the command's one error line; the exit status of a user error."""
+    print(f"{PROG}: error: {' '.join(message.split())}", file=sys.stderr)
+    return 2

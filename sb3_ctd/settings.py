@@ -8,6 +8,10 @@ it is the default; a default not named is appended), and optionally its ``flag``
 ``--name-with-dashes``), ``metavar``, ``positional``, ``group`` (mutually exclusive options),
 ``minimum`` (checked by :meth:`TrainSettings.check`) and ``zero`` (what 0 means, when allowed).
 
+Every setting is checked with its type before anything is built or written: an integer setting
+(a field, or a hyper-parameter the algorithm's constructor types ``int``) takes an integral
+float as that integer (``16.0`` is 16, ``1e4`` 10000) and refuses any other float.
+
 The training layer (:mod:`sb3_ctd.training`) takes a :class:`TrainSettings` and knows no command
 line: its errors (:class:`SettingsError`) name the field, which the command line shows as its flag
 (:func:`flag`).
@@ -23,7 +27,8 @@ from pathlib import Path
 from types import UnionType
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
-from sb3_ctd.registry.algorithms import canonical_name
+from sb3_ctd.common.docs import init_parameters
+from sb3_ctd.registry.algorithms import canonical_name, get_algorithm
 from sb3_ctd.registry.envs import resolve_env_id
 from sb3_ctd.registry.models import check_hyperparameters
 
@@ -71,6 +76,33 @@ def parse_kwargs(items: Sequence[str] | None, option: str) -> dict[str, Any]:
     return out
 
 
+def _integral(value: Any) -> Any:
+    """``value`` as an ``int`` when it is an integral float (``16.0``), else as it is."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def integer_hyperparameters(algo: str) -> frozenset[str]:
+    """The hyper-parameters of algorithm ``algo`` that take a whole number where they take a
+    number: the constructor types them ``int`` and not ``float`` (``batch_size: int``,
+    ``train_freq: int | tuple[int, str]``); empty for an unknown algorithm (its check names it)."""
+    try:
+        cls = get_algorithm(algo).cls
+    except ValueError:
+        return frozenset()
+    names = set()
+    for name, parameter in init_parameters(cls).items():
+        hint = parameter.annotation
+        text = hint if isinstance(hint, str) else getattr(hint, "__name__", str(hint))
+        alternatives = {part.strip() for part in text.split("|")}
+        if "int" in alternatives and "float" not in alternatives:
+            names.add(name)
+    return frozenset(names)
+
+
 def _setting(default: Any = MISSING, help: str = "", **metadata: Any) -> Any:
     """A settings field: ``default`` (a dict default is a fresh ``{}`` each time) and its metadata."""
     if isinstance(default, dict):
@@ -90,12 +122,18 @@ class TrainSettings:
     seed: int = _setting(help="the run's seed (model, training envs and, derived from it, evaluations)")
     out: Path = _setting(help="run directory", metavar="DIR")
     episodes: int = _setting(
-        12_000, "total training episodes, summed over the envs", group="budget", minimum=1
+        12_000,
+        "total training episodes, summed over the envs: training stops at the step on which the "
+        "N-th ends, and other envs' episodes that end on that same step count too (at most "
+        "N_ENVS - 1 more)",
+        group="budget",
+        minimum=1,
     )
     timesteps: int | None = _setting(None, "total env steps instead of episodes", group="budget", minimum=1)
     n_envs: int = _setting(
         8,
-        "envs stepped in lockstep (default: %(default)s; the updates per finished episode stay the same)",
+        "envs stepped in lockstep, at most the budget (default: %(default)s; the updates per "
+        "finished episode stay the same)",
         minimum=1,
     )
     eval_freq: int = _setting(20, "evaluate every E episodes", minimum=0, zero="never")
@@ -114,6 +152,16 @@ class TrainSettings:
     )
     env_kwargs: dict[str, Any] = _setting({}, "env arguments, e.g. noise=0.3 use_intermediate_reward=true")
     hyperparams: dict[str, Any] = _setting({}, "hyper-parameters, e.g. learning_starts=500 batch_size=16")
+
+    def __post_init__(self) -> None:
+        """Integral floats of integer settings become ints (``batch_size=16.0`` is 16, ``1e4``
+        10000), so that a run is recorded, compared and resumed with the same values; any other
+        bad value is left for :meth:`check` to refuse."""
+        for name in _integer_fields(type(self)):
+            object.__setattr__(self, name, _integral(getattr(self, name)))
+        integers = integer_hyperparameters(self.algo)
+        typed = {k: _integral(v) if k in integers else v for k, v in self.hyperparams.items()}
+        object.__setattr__(self, "hyperparams", typed)
 
     @property
     def budget(self) -> tuple[str, int]:
@@ -166,13 +214,26 @@ class TrainSettings:
             check_hyperparameters(self.algo, self.hyperparams)
         except ValueError as error:
             raise SettingsError(str(error)) from error
-        unit, _ = self.budget
+        integers = integer_hyperparameters(self.algo)
+        for key, value in self.hyperparams.items():
+            if key in integers and isinstance(value, float | bool):  # train_freq's tuple is the model's
+                name = canonical_name(self.algo)
+                raise SettingsError(f"{name}: hyper-parameter {key} must be an integer, got {value!r}")
+        for name in _integer_fields(type(self)):
+            value = getattr(self, name)
+            if value is not None and not _is_integer(value):
+                raise SettingsError(f"{FIELD} must be an integer, got {value!r}", name)
+        unit, amount = self.budget
         for f in fields(self):
             if "minimum" not in f.metadata or (f.metadata.get("group") == "budget" and f.name != unit):
                 continue
             value, minimum = getattr(self, f.name), f.metadata["minimum"]
             if value is not None and value < minimum:
                 raise SettingsError(f"{FIELD} must be >= {minimum}, got {value}", f.name)
+        if self.n_envs > amount:  # every env runs at least one episode (or step)
+            raise SettingsError(
+                f"{FIELD} must be <= the budget of {amount} {unit}, got {self.n_envs}", "n_envs"
+            )
 
 
 def _like(name: str, **metadata: Any) -> Any:
@@ -232,6 +293,12 @@ def flag(name: str) -> str:
         if f.name == name and f.metadata.get("positional"):
             return f.metadata.get("metavar", name.upper())
     return "--" + name.replace("_", "-")
+
+
+def _integer_fields(cls: type) -> list[str]:
+    """The settings of ``cls`` typed ``int`` (or ``int | None``)."""
+    hints = get_type_hints(cls)
+    return [name for name in setting_names(cls) if _base_type(hints[name]) is int]
 
 
 def _base_type(hint: Any) -> Any:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import signal
 import sys
 import threading
@@ -20,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, StopTrainingOnMaxEpisodes
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
@@ -36,7 +37,15 @@ from sb3_ctd.common.callbacks import (
 )
 from sb3_ctd.registry.envs import make_env
 from sb3_ctd.registry.models import make_model
-from sb3_ctd.run_directory import TrainResult, record_budget, resume_model, resume_point, start_directory
+from sb3_ctd.run_directory import (
+    Checkpoint,
+    TrainResult,
+    file_error,
+    record_budget,
+    resume_model,
+    resume_point,
+    start_directory,
+)
 from sb3_ctd.run_logs import StatusLog, make_logger
 from sb3_ctd.settings import PROG, SettingsError, TrainSettings, parse_kwargs
 
@@ -123,7 +132,13 @@ def train_run(
     """Train (or resume, or continue) the run of ``settings`` in ``settings.out``.
 
     An interrupt (Ctrl-C) saves a checkpoint and raises :class:`TrainingInterrupted`; any other
-    error saves one too before it propagates, so a crash never loses what was learned.
+    error but a failed write saves one too before it propagates, so a crash never loses what was
+    learned. A checkpoint is whole or absent (:class:`~sb3_ctd.common.callbacks.EpisodeCheckpointCallback`),
+    and so is ``model.zip``.
+
+    With an episode budget, training stops at the step on which the budget's last episode ends:
+    episodes of other envs that end on that step count too (at most ``n_envs - 1`` more), and a
+    resumed run keeps to the same total.
 
     :param verbose: print SB3's logs and the evaluations to stdout.
     :param progress_bar: a progress bar over the episode budget (the step budget with ``timesteps``).
@@ -131,31 +146,43 @@ def train_run(
         ``progress.log``.
     :param command: the command to record in ``config.json`` (default: the equivalent ``sb3-ctd
         train`` command).
-    :raises SettingsError: for bad settings, or a directory that holds a different run.
+    :raises SettingsError: for bad settings, a directory that cannot hold the run
+        (:func:`~sb3_ctd.run_directory.resume_point`), or a failed file operation: one line naming
+        the path and the remedy (a full disk during a save leaves the last checkpoint whole).
     """
     settings.check()
+    try:
+        return _train(settings, verbose, progress_bar, echo, command)
+    except OSError as error:  # a full disk, a folder made read-only: the last checkpoint stays
+        raise file_error(error, settings.out) from error
+
+
+def _train(
+    settings: TrainSettings, verbose: int, progress_bar: bool, echo: bool, command: str | None
+) -> TrainResult:
+    """:func:`train_run` once the settings are checked."""
     out, run = settings.out, settings.run()
-    done = resume_point(settings, run)
-    if isinstance(done, TrainResult):
-        return done
+    checkpoint = resume_point(settings, run)
+    if isinstance(checkpoint, TrainResult):
+        return checkpoint
     command = command or settings.command()
-    resumed = done is not None
-    env_seed = derive_seed(settings.seed, _RESUME_KEY, done["episodes"]) if done else settings.seed
+    env_seed = derive_seed(settings.seed, _RESUME_KEY, checkpoint.episodes) if checkpoint else settings.seed
     env = _make_env(settings, settings.n_envs, env_seed, settings.algo)
     eval_seed = derive_seed(settings.seed, _EVAL_KEY)
     # evaluate the task itself: IR and other training-only env overrides are left out
     eval_env = _make_env(settings, min(settings.eval_episodes, MAX_EVAL_ENVS), eval_seed, None)
-    if done is None:  # nothing is written before the env and the model are made
+    if checkpoint is None:  # nothing is written before the env and the model are made
         model = _new_model(settings, env)
         start_directory(out, model, run, command)
-        done = {"episodes": 0, "timesteps": 0, "wall_time_s": 0.0}
     else:
-        model = resume_model(out, env, done, env_seed)
+        model = resume_model(out, env, checkpoint, env_seed)
         record_budget(out, run, command)
     model.set_logger(make_logger(out, verbose))
     with StatusLog(out / "progress.log", sys.stdout if echo else None) as log:
-        if resumed:
-            log.write(f"{out}: resuming from the checkpoint at {done['episodes']} episodes")
+        if checkpoint is not None:
+            if checkpoint.note is not None:
+                log.write(f"{out}: {checkpoint.note}")
+            log.write(f"{out}: resuming from the checkpoint at {checkpoint.episodes} episodes")
         evaluator = CTDEvalCallback(
             eval_env,
             settings.eval_freq,
@@ -165,19 +192,36 @@ def train_run(
             verbose=verbose,
             callback_after_eval=_stopper(settings),
         )
-        return _learn(settings, model, evaluator, done, log, progress_bar, resumed)
+        return _learn(settings, model, evaluator, checkpoint, log, progress_bar)
+
+
+class _StopTrainingOnEpisodes(EpisodeCallback):
+    """Stops training at the step on which the ``total``-th episode (summed over the envs) ends;
+    episodes of other envs that end on the same step count too (at most ``n_envs - 1`` more).
+
+    SB3's ``StopTrainingOnMaxEpisodes`` counts per env instead: a total it does not divide (or a
+    resumed run's rest) is rounded up to a multiple of the envs, and more envs than episodes run
+    past it."""
+
+    def __init__(self, total: int):
+        super().__init__(freq=1)
+        self.total = total
+
+    def _on_episodes(self) -> bool:
+        return self.n_episodes < self.total
 
 
 def _learn(
     settings: TrainSettings,
     model: RecurrentMultiAgentAlgorithm,
     evaluator: CTDEvalCallback,
-    done: dict[str, Any],
+    checkpoint: Checkpoint | None,
     log: StatusLog,
     progress_bar: bool,
-    resumed: bool,
 ) -> TrainResult:
-    """Train ``model`` from ``done`` to the budget with the run's callbacks, then save it."""
+    """Train ``model`` from ``checkpoint`` (None: from scratch) to the budget with the run's
+    callbacks, then save it."""
+    episodes_done, wall_time_done = (checkpoint.episodes, checkpoint.wall_time_s) if checkpoint else (0, 0.0)
     out, verbose = settings.out, evaluator.verbose
     unit, amount = settings.budget
     checkpointer = EpisodeCheckpointCallback(out / "checkpoint", settings.checkpoint_freq, verbose=verbose)
@@ -188,35 +232,38 @@ def _learn(
     ]
     if progress_bar and unit == "episodes":
         episodic.append(EpisodeProgressBarCallback(amount))
-    for callback in episodic:  # the counts go on from the checkpoint's
-        callback.n_episodes, callback.wall_time_offset = done["episodes"], done["wall_time_s"]
-    callbacks: list[BaseCallback] = list(episodic)
     if unit == "episodes":
-        # StopTrainingOnMaxEpisodes counts per env; the budget is the total (the paper's x-axis)
-        per_env = math.ceil((amount - done["episodes"]) / settings.n_envs)
-        callbacks.insert(0, StopTrainingOnMaxEpisodes(per_env))
-        # an upper bound on the steps: the callback stops first
-        assert model.maze_config is not None  # set up with the model
-        total_timesteps = (per_env + 1) * settings.n_envs * model.maze_config.episode_limit
+        episodic.insert(0, _StopTrainingOnEpisodes(amount))
+        left = amount - episodes_done
+        # an upper bound on the steps (every env ends an episode within its limit): the callback stops first
+        total_timesteps = (
+            (math.ceil(left / settings.n_envs) + 1) * settings.n_envs * model.channel.episode_limit
+        )
     else:
-        total_timesteps = amount - model.num_timesteps
+        left = amount - model.num_timesteps
+        total_timesteps = left
+    for callback in episodic:  # the counts go on from the checkpoint's
+        callback.n_episodes, callback.wall_time_offset = episodes_done, wall_time_done
+    callbacks: list[BaseCallback] = list(episodic)
     try:
         model.learn(
-            total_timesteps,
+            total_timesteps if left > 0 else 0,  # 0: the budget is done (a final save was cut short)
             callback=CallbackList(callbacks),
             log_interval=settings.log_interval,
-            reset_num_timesteps=not resumed,
+            reset_num_timesteps=checkpoint is None,
             progress_bar=progress_bar and unit == "timesteps",  # SB3's bar counts steps
         )
     except KeyboardInterrupt:
         if not _save_after_failure(checkpointer, log, "interrupted", echo=False):  # the caller says it
             raise
         raise TrainingInterrupted(checkpointer.save_path, checkpointer.n_episodes) from None
+    except OSError:
+        raise  # a failed write (a full disk) is not tried again: the last whole checkpoint stays
     except Exception:
-        _save_after_failure(checkpointer, log, "failed")  # a failing save chains both errors
+        _save_after_failure(checkpointer, log, "failed")
         raise
     checkpointer.save()  # a larger budget continues from here
-    model.save(out / "model.zip")
+    _save_model_atomic(model, out / "model.zip")
     stopper = evaluator.callback_after_eval
     solved = isinstance(stopper, StopTrainingOnSolved) and stopper.solved
     if isinstance(stopper, StopTrainingOnSolved) and solved:
@@ -236,6 +283,17 @@ def _learn(
     state = {"episodes": result.episodes, "timesteps": result.timesteps, "wall_time_s": result.wall_time_s}
     write_json_atomic(out / "state.json", {**state, "finished": True, "solved": solved})
     return result
+
+
+def _save_model_atomic(model: RecurrentMultiAgentAlgorithm, path: Path) -> None:
+    """``model.save(path)`` whole or not at all: saved beside ``path``, then renamed over it."""
+    tmp = path.with_name(f"tmp-{path.name}")
+    try:
+        model.save(tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
 
 
 def _stopper(settings: TrainSettings) -> StopTrainingOnSolved | None:

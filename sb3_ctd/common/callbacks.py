@@ -7,8 +7,10 @@ calls (env steps of the VecEnv), which drift against episodes as episode lengths
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -230,11 +232,22 @@ def _append_csv_row(path: Path, row: dict[str, Any]) -> None:
         writer.writerow(row)
 
 
+#: Beside a run's checkpoint folder ``checkpoint``: ``checkpoint.new``, a checkpoint being
+#: written, and ``checkpoint.old``, the one it replaces, for as long as the swap takes.
+NEW_SUFFIX, OLD_SUFFIX = ".new", ".old"
+
+
 class EpisodeCheckpointCallback(EpisodeCallback):
-    """Saves a resumable checkpoint every ``checkpoint_freq`` finished episodes into ``save_path``:
-    ``model.zip``, ``replay.pkl`` (``save_replay_buffer``) and ``state.json`` (episodes, timesteps,
-    wall time), each replaced atomically, ``state.json`` last, so that a crash mid-save leaves the
-    previous checkpoint readable.
+    """Saves a resumable checkpoint every ``checkpoint_freq`` finished episodes into the folder
+    ``save_path``: ``model.zip``, ``replay.pkl`` (``save_replay_buffer``; every file the model
+    writes there) and ``state.json`` (episodes, timesteps, wall time and the SHA-256 of each other
+    file, written last: the checkpoint's manifest).
+
+    A checkpoint is whole or absent: it is written into a fresh ``save_path.new``, then swapped in
+    with two renames (``save_path`` to ``save_path.old``, ``save_path.new`` to ``save_path``) and
+    the old one removed. A save that fails (a full disk) removes its ``.new`` and leaves
+    ``save_path`` as it was; a kill between the renames leaves two whole checkpoints beside each
+    other, which :func:`~sb3_ctd.run_directory.find_checkpoint` tells apart by their manifests.
 
     Episodes still running at a checkpoint are not in it: a resumed run starts them afresh.
     """
@@ -252,22 +265,42 @@ class EpisodeCheckpointCallback(EpisodeCallback):
     def save(self) -> None:
         """Write the checkpoint of the model as it is now (also called on an interrupt or a crash,
         and at the end of training, so that a larger budget continues from it)."""
-        staging = self.save_path / "tmp"
-        staging.mkdir(parents=True, exist_ok=True)
-        self.model.save(staging / "model.zip")
-        # every file the model writes (DIAL's second replay beside the first, say) moves over
-        self.model.save_replay_buffer(staging / "replay.pkl")
-        for path in staging.iterdir():
-            os.replace(path, self.save_path / path.name)
-        staging.rmdir()
-        state = {
-            "episodes": self.n_episodes,
-            "timesteps": self.num_timesteps,
-            "wall_time_s": round(self.wall_time, 3),
-        }
-        write_json_atomic(self.save_path / "state.json", state)
+        staging = self.save_path.with_name(self.save_path.name + NEW_SUFFIX)
+        previous = self.save_path.with_name(self.save_path.name + OLD_SUFFIX)
+        shutil.rmtree(staging, ignore_errors=True)  # a save cut short earlier
+        try:
+            staging.mkdir(parents=True)
+            self.model.save(staging / "model.zip")
+            self.model.save_replay_buffer(staging / "replay.pkl")
+            state = {
+                "episodes": self.n_episodes,
+                "timesteps": self.num_timesteps,
+                "wall_time_s": round(self.wall_time, 3),
+                "files": file_digests(staging),
+            }
+            (staging / "state.json").write_text(json.dumps(state, indent=1))
+        except BaseException:
+            shutil.rmtree(staging, ignore_errors=True)  # give a full disk its space back
+            raise
+        shutil.rmtree(previous, ignore_errors=True)  # left by a save killed while removing it
+        if self.save_path.exists():
+            os.replace(self.save_path, previous)
+        os.replace(staging, self.save_path)
+        shutil.rmtree(previous, ignore_errors=True)
         if self.verbose >= 1:
             print(f"Checkpoint at {self.n_episodes} episodes in {self.save_path}")
+
+
+def file_digests(folder: Path) -> dict[str, str]:
+    """The SHA-256 (hex) of every file in ``folder``, by name: a checkpoint's manifest."""
+    digests = {}
+    for path in sorted(folder.iterdir()):
+        digest = hashlib.sha256()
+        with path.open("rb") as file:
+            for block in iter(lambda: file.read(1 << 20), b""):
+                digest.update(block)
+        digests[path.name] = digest.hexdigest()
+    return digests
 
 
 class EpisodeProgressBarCallback(EpisodeCallback):
@@ -374,6 +407,13 @@ def format_duration(seconds: float) -> str:
 
 
 def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` to ``path`` as JSON whole or not at all: into ``tmp-NAME`` beside it, then
+    renamed over it; a failed write (a full disk) removes ``tmp-NAME`` and leaves ``path`` as it
+    was."""
     tmp = path.with_name(f"tmp-{path.name}")
-    tmp.write_text(json.dumps(data, indent=1, default=str))
+    try:
+        tmp.write_text(json.dumps(data, indent=1, default=str))
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)

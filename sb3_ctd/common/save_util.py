@@ -21,6 +21,8 @@ from stable_baselines3.common.type_aliases import GymEnv
 from sb3_ctd.common.buffers import EpisodeReplayBuffer
 
 SelfLoaded = TypeVar("SelfLoaded", bound="CheckedFilesMixin")
+#: The libraries whose models :func:`saved_algorithm` names by their package.
+LIBRARIES = {"stable_baselines3": "Stable-Baselines3", "sb3_contrib": "sb3-contrib"}
 
 
 def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
@@ -34,10 +36,11 @@ def read_saved_data(path: str | pathlib.Path) -> dict[str, Any]:
 
 
 def saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
-    """The algorithm class recorded in a model file (read before SB3 builds anything); for an SB3
-    file without one, the algorithm its policy's module names (``stable_baselines3.dqn.policies``:
-    ``DQN``), else ``"non-sb3-ctd"``; None when ``path`` is not a file path or not a readable zip
-    (SB3's own load then reports it)."""
+    """What made a model file, as ``a ... model`` reads (read before SB3 builds anything): the
+    algorithm class recorded in it; for an SB3 file without one, the algorithm its policy's
+    module names (``stable_baselines3.dqn.policies``: ``DQN``), else the library
+    (``Stable-Baselines3`` for PPO and A2C, whose policy is common to both), else ``"foreign"``;
+    None when ``path`` is not a file path or not a readable zip (SB3's own load then reports it)."""
     if not isinstance(path, str | pathlib.Path):
         return None
     try:
@@ -48,11 +51,13 @@ def saved_algorithm(path: str | pathlib.Path | io.BufferedIOBase) -> str | None:
     if isinstance(name, str):
         return name
     policy = data.get("policy_class")
-    parts = str(policy.get("__module__", "")).split(".") if isinstance(policy, dict) else []
+    if not isinstance(policy, dict):
+        return "foreign"
+    parts = str(policy.get("__module__", "")).split(".")
     # SB3 and sb3-contrib keep each algorithm's policies in <package>.<algorithm>.policies
     if len(parts) == 3 and parts[2] == "policies" and parts[1] != "common":
         return parts[1].upper()
-    return "non-sb3-ctd"
+    return LIBRARIES.get(parts[0], "foreign")
 
 
 class CheckedFilesMixin(BaseAlgorithm):
@@ -123,8 +128,12 @@ class CheckedFilesMixin(BaseAlgorithm):
         except (zipfile.BadZipFile, EOFError, KeyError, pickle.UnpicklingError) as error:
             raise ValueError(f"{path}: not a readable sb3-ctd model file ({error})") from error
         except ValueError as error:
+            if isinstance(error.__cause__, zipfile.BadZipFile):  # SB3's "wasn't a zip-file": a bad CRC
+                raise ValueError(
+                    f"{path}: a corrupt model file ({error.__cause__}); save or copy it again"
+                ) from error
             raise ValueError(f"{path}: cannot load this model here: {error}") from error
         saved = model.__dict__.get("_algorithm")
         if saved != cls.__name__:
-            raise ValueError(f"{path}: a {saved or 'non-sb3-ctd'} model, not a {cls.__name__} model")
+            raise ValueError(f"{path}: a {saved or 'foreign'} model, not a {cls.__name__} model")
         return model

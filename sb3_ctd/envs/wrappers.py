@@ -21,6 +21,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_ctd.envs.actions import as_action
+from sb3_ctd.envs.pbmaze import PBMazeEnv
 from sb3_ctd.maze.core import AGENTS, N_ACTIONS
 
 
@@ -151,26 +152,30 @@ class MIRewardWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     The unshaped reward is kept in ``info["task_reward"]`` so that evaluation can report the task
     return of an agent trained on the shaped one.
 
-    :param env: any env whose ``step`` info carries ``"mi"`` (the central env, a
-        :class:`JointActionWrapper` or a :class:`SingleAgentView`).
+    :param env: a PBMaze env (a :class:`~sb3_ctd.envs.pbmaze.PBMazeEnv` underneath: the central
+        env, a :class:`JointActionWrapper` or a :class:`SingleAgentView`), whose ``step`` info
+        carries ``"mi"``; any other env is refused here, not at its first step.
     :param beta: weight of the MI reward (2.0 in the paper).
     """
+
+    #: what an MI-shaping learner looks for, so as not to add the MI reward twice
+    adds_mi_reward = True
 
     def __init__(self, env: gym.Env, beta: float = 2.0) -> None:
         if isinstance(beta, bool) or not isinstance(beta, Real) or not math.isfinite(beta):
             raise ValueError(f"beta must be a finite float, got {beta!r}")
+        if not isinstance(env.unwrapped, PBMazeEnv):
+            raise ValueError(
+                f"MIRewardWrapper needs a PBMaze env (its info['mi']), got {type(env.unwrapped).__name__}"
+            )
         gym.utils.RecordConstructorArgs.__init__(self, beta=beta)
         gym.Wrapper.__init__(self, env)
         self.beta = float(beta)
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        try:
-            mi = info["mi"]
-        except KeyError:
-            raise KeyError("MIRewardWrapper needs info['mi'] from a PBMaze env underneath") from None
         info["task_reward"] = reward
-        return obs, reward + self.beta * mi, terminated, truncated, info
+        return obs, reward + self.beta * info["mi"], terminated, truncated, info
 
 
 __all__ = ["AGENTS", "JointActionWrapper", "MIRewardWrapper", "SingleAgentView", "as_action"]

@@ -6,8 +6,8 @@ sender's start is outlined green, functional booths cyan (costly ones purple, as
 decoys dotted blue; the legend names each. The noise-0.5 booth
 shows the exact 0.45 bits; the paper prints 0.59 there, which no exact drop model gives.
 
-``python -m sb3_ctd.experiments.heatmap --out outputs/heatmap`` writes ``mi_heatmap.png`` and the
-raw arrays in ``mi_heatmap.json`` (``null`` for walls).
+``sb3-ctd experiment heatmap --out outputs/heatmap`` (or ``python -m sb3_ctd.experiments.heatmap``)
+writes ``mi_heatmap.png`` and the raw arrays in ``mi_heatmap.json`` (``null`` for walls).
 """
 
 from __future__ import annotations
@@ -166,7 +166,7 @@ def plot_heatmaps(
 def main(argv: Sequence[str] | None = None) -> None:
     """Command line: ``--out DIR`` (``DIR/mi_heatmap.png`` and ``.json``), ``--noise`` of MPBMaze."""
     parser = argparse.ArgumentParser(
-        prog="python -m sb3_ctd.experiments.heatmap",
+        prog="sb3-ctd experiment heatmap",
         description="The paper's MI heat map of SPBMaze and MPBMaze.",
     )
     parser.add_argument("--out", type=Path, default=Path("outputs/heatmap"), help="output directory")

@@ -37,7 +37,7 @@ from sb3_ctd.registry.algorithms import (
     register_algorithm,
 )
 from sb3_ctd.registry.algorithms import label as label_of
-from sb3_ctd.run_directory import TrainResult
+from sb3_ctd.run_directory import TrainResult, resume_point
 from sb3_ctd.settings import (
     FIELD,
     ExperimentSettings,
@@ -102,7 +102,9 @@ def eval_curves(
 
 def check_jobs(jobs: Sequence[TrainJob], workers: int | None = None) -> None:
     """A :class:`~sb3_ctd.training.SettingsError` for the first bad job, before any runs: every
-    job's settings, and one env and model per distinct (algorithm, env, hyper-parameters)."""
+    job's settings and run directory (:func:`~sb3_ctd.run_directory.resume_point`: not a file,
+    no foreign files, no other run's settings), and one env and model per distinct (algorithm,
+    env, hyper-parameters)."""
     if not jobs:
         raise SettingsError(f"no runs to train: {FIELD} must be >= 1", "seeds")
     if workers is not None and workers < 1:
@@ -110,6 +112,7 @@ def check_jobs(jobs: Sequence[TrainJob], workers: int | None = None) -> None:
     built: set[Hashable] = set()
     for job in jobs:
         job.check()
+        resume_point(job, job.run())
         if not 1 <= job.eval_freq <= job.episodes:  # the figures are drawn from the evaluations
             raise SettingsError(
                 f"{FIELD} must be in [1, {job.episodes}] (the run's episodes), got {job.eval_freq}",

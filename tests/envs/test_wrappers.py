@@ -297,11 +297,11 @@ def test_beta_must_be_a_finite_float(beta):
         MIRewardWrapper(spbmaze(), beta=beta)
 
 
-def test_mi_reward_wrapper_needs_mi_in_info():
-    env = MIRewardWrapper(gym.make("CartPole-v1"))
-    env.reset(seed=0)
-    with pytest.raises(KeyError, match="info\\['mi'\\]"):
-        env.step(0)
+def test_mi_reward_wrapper_refuses_an_env_that_is_not_a_pbmaze_at_construction():
+    with pytest.raises(
+        ValueError, match=r"^MIRewardWrapper needs a PBMaze env \(its info\['mi'\]\), got CartPoleEnv$"
+    ):
+        MIRewardWrapper(gym.make("CartPole-v1"))
 
 
 def test_wrappers_are_recorded_in_the_spec_and_rebuild():
