@@ -1,8 +1,7 @@
-"""CTDUL: cheap talk discovery and utilization learning (CTDL, then IQL + DIAL)."""
+"""CTDUL: cheap talk discovery and utilization learning (CTDL, then a utilization learner)."""
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
@@ -13,36 +12,17 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_ctd.channel.protocol import AGENTS
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.cnet import CNetOutput
-from sb3_ctd.common.exploration import greedy_actions, linear_epsilon
+from sb3_ctd.common.exploration import linear_epsilon
 from sb3_ctd.common.policies import MlpLstmPolicy
-from sb3_ctd.common.q_learning import RecurrentQAlgorithm
-from sb3_ctd.common.targets import double_q_values, lambda_returns
 from sb3_ctd.common.validation import check_non_negative, check_probability
 from sb3_ctd.ctdl.ctdl import CTDL
+from sb3_ctd.ctdul.compat import upgrade_saved_ctdul
 from sb3_ctd.ctdul.rewards import first_steps, listener_bonuses, listener_keys, one_shot_bonuses
 from sb3_ctd.ctdul.switch import check_env_of, greedy_high_mi_fraction
-from sb3_ctd.dial.dial import DIALAlgorithm
+from sb3_ctd.ctdul.utilization import UTILIZATIONS, Utilization
+from sb3_ctd.dial.dial import heard_a_token
 
 DISCOVERY, UTILIZATION = "discovery", "utilization"
-
-
-#: Options of earlier versions that this one no longer has, with the value that behaves as this
-#: version does: a saved model with another value was trained differently and is refused.
-REMOVED_OPTIONS: dict[str, Any] = {
-    "bonus_at_exit": False,
-    "early_delivery": True,
-    "utilization_beta": 0.0,
-    "utilization_mi_agents": "both",
-    "final_learning_rate": None,
-    "alpha": 0.0,
-    "temperature": 0.1,
-    "iql_n_steps": 20,
-    "mirror_exits": False,
-    "utilization_gradient_steps": None,
-}
-
-#: The options of earlier versions that ``discovery_exploration`` holds, in its order.
-_DISCOVERY_EPS = ("discovery_initial_eps", "discovery_final_eps", "discovery_eps_decay")
 
 
 def _discovery_exploration(value: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
@@ -61,7 +41,7 @@ def _discovery_exploration(value: tuple[float, float, float] | None) -> tuple[fl
     return initial, final, decay
 
 
-class CTDUL(DIALAlgorithm, CTDL):
+class CTDUL(CTDL):
     """Cheap talk discovery and utilization learning (Lo et al. 2023, section 5.2, Algorithm 1).
 
     Two stages, saved with the model (a resumed run goes on in its stage):
@@ -69,8 +49,10 @@ class CTDUL(DIALAlgorithm, CTDL):
     1. **Discovery**: CTDL (OBL's fictitious targets, the MI reward ``beta`` and the MI loss
        ``kappa``, Boltzmann play at OBL's temperature 0.1). DIAL's replay already collects the
        episodes in which high MI was observed (Algorithm 1).
-    2. **Utilization**: independent Q-learning (double-Q targets, epsilon-greedy play) plus DIAL's
-       updates and discretised hints, so that a protocol can form; the reward is the task's plus
+    2. **Utilization**: a utilization learner (``utilization``, a part of
+       :data:`~sb3_ctd.ctdul.utilization.UTILIZATIONS`; by default the paper's independent
+       Q-learning with DIAL's updates and discretised hints), so that a protocol can form, with
+       epsilon-greedy play; the reward is the task's plus
        a one-shot MI bonus (:func:`one_shot_bonuses`): ``delivery_bonus`` on the first step of
        an episode acted in a state of high MI, shrinking linearly with that step from the
        earliest such step seen in training (:attr:`mi_origin`) to the episode limit.
@@ -113,7 +95,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     :param switch_patience: consecutive checks at or above the threshold before the switch.
     :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
         the paper's IQL + MI + DIAL ablation).
-    :param dial: DIAL's updates and hints after the switch (False: the CTDL + IQL ablation).
+    :param utilization: the utilization learner after the switch, a key of
+        :data:`~sb3_ctd.ctdul.utilization.UTILIZATIONS`: ``"dial"`` (IQL + DIAL, the paper's) or
+        ``"iql"`` (IQL alone: the CTDL + IQL ablation).
     :param iql_lambda: the lambda in [0, 1] of Peng's Q(lambda) targets after the switch
         (:func:`~sb3_ctd.common.targets.lambda_returns`; 1: the Monte-Carlo return within the
         episode, 0: one-step targets). Below 1 a walk is valued by the cells it reached as well as
@@ -136,6 +120,9 @@ class CTDUL(DIALAlgorithm, CTDL):
     switch_check_episodes: int = 20
     #: The MI reward (bits) from which a state counts as high MI.
     high_mi: float = 0.1
+    #: DIAL's DRU noise and message scale (:class:`~sb3_ctd.dial.dial.DIALPart`).
+    dru_sigma: float = 0.5
+    message_scale: float = 5.0
 
     def __init__(
         self,
@@ -161,7 +148,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         switch_threshold: float = 0.9,
         switch_patience: int = 3,
         discovery_targets: str = "obl",
-        dial: bool = True,
+        utilization: str = "dial",
         iql_lambda: float = 0.8,
         delivery_bonus: float = 0.5,
         listener_bonus: float = 0.1,
@@ -177,6 +164,8 @@ class CTDUL(DIALAlgorithm, CTDL):
     ):
         if switch not in ("auto", "fixed"):
             raise ValueError(f"switch must be 'auto' or 'fixed', got {switch!r}")
+        if utilization not in UTILIZATIONS:
+            raise ValueError(f"utilization must be one of {sorted(UTILIZATIONS)}, got {utilization!r}")
         if discovery_targets not in ("obl", "iql"):
             raise ValueError(f"discovery_targets must be 'obl' or 'iql', got {discovery_targets!r}")
         counts = [
@@ -194,7 +183,7 @@ class CTDUL(DIALAlgorithm, CTDL):
         self.switch_threshold = float(switch_threshold)
         self.switch_patience = switch_patience
         self.discovery_targets = discovery_targets
-        self.dial = bool(dial)
+        self.utilization = utilization
         self.iql_lambda = float(iql_lambda)
         self.delivery_bonus = float(delivery_bonus)
         self.listener_bonus = float(listener_bonus)
@@ -223,8 +212,6 @@ class CTDUL(DIALAlgorithm, CTDL):
             exploration_repeat=exploration_repeat,
             beta=beta,
             kappa=kappa,
-            dial_buffer_size=buffer_size,
-            dial_batch_size=batch_size,
             n_threads=n_threads,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -237,51 +224,24 @@ class CTDUL(DIALAlgorithm, CTDL):
 
     # ------------------------------------------------------------------ stages
     @property
-    def dial_active(self) -> bool:
-        return self.dial and self.stage == UTILIZATION
+    def _utilizing(self) -> bool:
+        return self.stage == UTILIZATION
 
     @property
     def _fictitious_targets(self) -> bool:
         return self.stage == DISCOVERY and self.discovery_targets == "obl"
 
     def _setup_model(self) -> None:
-        self._check_removed_options()
+        if "sb3_ctd_version" not in self.__dict__ and "maze_config" in self.__dict__:  # saved by 0.1
+            upgrade_saved_ctdul(self.__dict__)
         super()._setup_model()
+        self.utilization_part: Utilization = UTILIZATIONS[self.utilization](self)
         self.policy.mi_in_q_values = self.stage == DISCOVERY  # a loaded model is in its stage
+        self.policy.message_hints = self._utilizing and self.utilization_part.message_hints
         self._check_env: DummyVecEnv | None = None
 
-    def _check_removed_options(self) -> None:
-        """A model saved by an earlier version keeps loading if it was trained as this version
-        trains, its folded options read into this version's; one trained with an option this
-        version no longer has is refused by name."""
-        saved = vars(self)
-        if "iql_n_steps" in saved or "bonus_from_fastest" in saved:  # saved before the listener bonus
-            self.listener_bonus = 0.0
-        for name, value in REMOVED_OPTIONS.items():
-            if name in saved and saved[name] != value:
-                raise ValueError(
-                    f"this model was trained with {name}={saved[name]!r}, an option this "
-                    f"version of CTDUL no longer has (it behaves as {name}={value!r}): load it with "
-                    "the sb3-ctd version that saved it"
-                )
-        if "iql_n_steps" in saved and saved.get("iql_lambda") is None:  # 20-step targets: lambda 1
-            self.iql_lambda = 1.0
-        for name in ("iql_n_steps", "utilization_gradient_steps"):
-            saved.pop(name, None)
-        if saved.pop("bonus_from_fastest", True) is False:
-            warnings.warn(
-                "this model was trained with bonus_from_fastest=False (the delivery bonus counted from "
-                "the episode's start); this version pays a one-shot bonus on the first step of high MI: the "
-                "model plays as it was saved, and further training pays this version's bonus",
-                UserWarning,
-                stacklevel=2,
-            )
-        if all(name in saved for name in _DISCOVERY_EPS):
-            initial, final, decay = (saved.pop(name) for name in _DISCOVERY_EPS)
-            self.discovery_exploration = (initial, final, decay) if max(initial, final) > 0 else None
-
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_check_env"]
+        return [*super()._excluded_save_params(), "_check_env", "utilization_part"]
 
     def _required_capabilities(self) -> tuple[str, ...]:
         needed = super()._required_capabilities()
@@ -291,17 +251,19 @@ class CTDUL(DIALAlgorithm, CTDL):
         """Whether each step of a stored episode was acted in a state of high MI."""
         return episode["mi"][: int(episode["length"])] >= self.high_mi
 
-    def _dial_keeps(self, episode: dict[str, np.ndarray]) -> bool:
-        """DIAL's replay keeps the episodes in which high MI was observed (without MI: DIAL's rule)."""
-        return bool(self._high_mi(episode).any()) if self.uses_mi else super()._dial_keeps(episode)
+    def dial_keeps(self, episode: dict[str, np.ndarray]) -> bool:
+        """Which episodes DIAL's replay keeps: those in which high MI was observed (Algorithm 1);
+        without MI, DIAL's own rule (the receiver heard a token)."""
+        return bool(self._high_mi(episode).any()) if self.uses_mi else heard_a_token(self)(episode)
 
     def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
         super()._store_episode(episode)
+        self.utilization_part.store_episode(episode)
         if self.uses_mi:
             high = np.flatnonzero(self._high_mi(episode))
             if len(high) and (self.mi_origin is None or high[0] < self.mi_origin):
                 self.mi_origin = int(high[0])
-        if self.stage == UTILIZATION and self.listener_bonus > 0:
+        if self._utilizing and self.listener_bonus > 0:
             key = self.channel.listener_key
             assert key is not None  # required
             if self.listener_counts is None:
@@ -316,11 +278,13 @@ class CTDUL(DIALAlgorithm, CTDL):
             self.start_utilization()
 
     def _discovery_done(self, n_finished: int) -> bool:
+        """The switch rule: the latest switch, or (``"auto"``, with MI) consistent high MI."""
         if self._episode_num >= self.n_discovery_episodes:
             return True
-        if not self.uses_mi or self.switch == "fixed" or self._episode_num // self.switch_check_freq == (
+        checks_now = self._episode_num // self.switch_check_freq != (
             (self._episode_num - n_finished) // self.switch_check_freq
-        ):
+        )
+        if not self.uses_mi or self.switch == "fixed" or not checks_now:
             return False
         self._switch_checks.append(self.greedy_high_mi_fraction())
         recent = self._switch_checks[-self.switch_patience :]
@@ -339,13 +303,13 @@ class CTDUL(DIALAlgorithm, CTDL):
         return fraction
 
     def start_utilization(self) -> None:
-        """Switch to utilization now: IQL targets, epsilon-greedy play, DIAL (if on)."""
+        """Switch to utilization now: the utilization learner's targets, play and losses."""
         self.stage = UTILIZATION
         self.switch_episode = self._episode_num
         self._switch_timestep = self.num_timesteps
-        self.policy.message_hints = self.dial_active
+        self.policy.message_hints = self.utilization_part.message_hints
         self.policy.mi_in_q_values = False  # with MI value heads: the task head's Q from now on
-        for buffer in (self.replay_buffer, self.dial_replay_buffer):
+        for buffer in (self.replay_buffer, *self.utilization_part.buffers()):
             buffer.clear_cache()  # the cached target outputs were OBL's
         if getattr(self, "_logger", None) is not None:  # no logger before the first learn()
             self.logger.record("utilization/switch_episode", self._episode_num)
@@ -367,29 +331,36 @@ class CTDUL(DIALAlgorithm, CTDL):
         )
 
     def _exploit_actions(self, q_values: dict[str, th.Tensor]) -> np.ndarray:
-        if self.stage == DISCOVERY:
-            return super()._exploit_actions(q_values)
-        return greedy_actions(q_values)
+        if self._utilizing:
+            return self.utilization_part.exploit_actions(q_values)
+        return super()._exploit_actions(q_values)
 
-    # ------------------------------------------------------------------ targets and losses
+    def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
+        actions = super()._env_actions(actions, messages)
+        return self.utilization_part.env_actions(actions, messages) if self._utilizing else actions
+
+    # ------------------------------------------------------------------ targets, rewards and losses
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
         if self._fictitious_targets:
             return super()._target_outputs(batch, agent_index)
-        return RecurrentQAlgorithm._target_outputs(self, batch, agent_index)
+        return self.utilization_part.target_outputs(batch, agent_index)
 
     def _td_targets(
         self, batch: EpisodeBatch, agent_index: int, q_online: th.Tensor, target_outputs: th.Tensor
     ) -> th.Tensor:
+        """OBL's fictitious targets in discovery (``discovery_targets="obl"``), else the
+        utilization learner's (IQL's, in the IQL + MI + DIAL ablation's discovery too)."""
         if self._fictitious_targets:
             return super()._td_targets(batch, agent_index, q_online, target_outputs)
-        next_value = double_q_values(q_online, target_outputs)
-        return lambda_returns(
-            self._rewards(batch, agent_index), batch.dones, next_value, self.gamma, self.iql_lambda
-        )
+        return self.utilization_part.td_targets(batch, agent_index, q_online, target_outputs)
 
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
-        if self.stage == DISCOVERY:
-            return super()._rewards(batch, agent_index)
+        if self._utilizing:
+            return self.utilization_part.rewards(batch, agent_index)
+        return super()._rewards(batch, agent_index)
+
+    def utilization_bonuses(self, batch: EpisodeBatch, agent_index: int | None) -> th.Tensor:
+        """``(B, T)``: the one-shot MI bonus (with MI), and the listener bonus on the receiver's."""
         bonus = th.zeros_like(batch.rewards)
         if self.uses_mi and self.delivery_bonus:
             high = (batch.extras["mi"] >= self.high_mi) & batch.mask
@@ -403,11 +374,28 @@ class CTDUL(DIALAlgorithm, CTDL):
             keys = listener_keys(receiver, key(receiver), self.channel.token_index)
             counts = th.as_tensor(self.listener_counts, dtype=th.float32, device=keys.device)
             bonus = bonus + listener_bonuses(keys, counts, self.listener_bonus) * batch.mask
-        return batch.rewards + bonus
+        return bonus
 
-    def _mi_losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
-        return super()._mi_losses(batch, online) if self.stage == DISCOVERY else {}
+    def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
+        if self._utilizing:
+            return self.utilization_part.losses(batch, online)
+        return super()._losses(batch, online)
+
+    # ------------------------------------------------------------------ saving
+    def save_replay_buffer(self, path) -> None:
+        """The main replay and, beside it, what the utilization learner keeps."""
+        super().save_replay_buffer(path)
+        self.utilization_part.save(path)
+
+    def load_replay_buffer(self, path) -> None:
+        super().load_replay_buffer(path)
+        self.utilization_part.load(path)
+
+    def set_parameters(self, load_path_or_dict, exact_match: bool = True, device="auto") -> None:
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        for buffer in self.utilization_part.buffers():
+            buffer.clear_cache()
 
     def _dump_logs(self) -> None:
-        self.logger.record("utilization/stage", float(self.stage == UTILIZATION))
+        self.logger.record("utilization/stage", float(self._utilizing))
         super()._dump_logs()

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import pathlib
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -50,11 +51,90 @@ def with_live_tokens(
     return th.cat([receiver_obs[..., :token_index], token, receiver_obs[..., token_index + 1 :]], dim=-1)
 
 
-class DIALAlgorithm(RecurrentQAlgorithm):
-    """Adds DIAL's replay of delivered episodes, its update and its discretised hints.
+class DIALPart:
+    """DIAL's replay, update and discretised hints, as a part a recurrent Q-learner holds.
 
-    :param dial_buffer_size: capacity of DIAL's replay in transitions (whole episodes in which at
-        least one message was delivered).
+    :param model: the learner (its channel, unrolls, TD losses and generator are used).
+    :param buffer_size: capacity of DIAL's replay in transitions (whole episodes).
+    :param batch_size: episodes per DIAL update (one with every gradient update).
+    :param dru_sigma: std of the DRU's training noise.
+    :param message_scale: the message's scale before the DRU.
+    :param keeps: which finished episodes DIAL's replay stores.
+    """
+
+    def __init__(
+        self,
+        model: RecurrentQAlgorithm,
+        buffer_size: int,
+        batch_size: int,
+        dru_sigma: float,
+        message_scale: float,
+        keeps: Callable[[dict[str, np.ndarray]], bool],
+    ) -> None:
+        self.model = model
+        self.batch_size = batch_size
+        self.dru_sigma = dru_sigma
+        self.message_scale = message_scale
+        self.keeps = keeps
+        main = model.replay_buffer
+        self.replay = EpisodeReplayBuffer(
+            buffer_size,
+            main.max_length,
+            {a: main.fields[f"obs/{a}"][0][0] for a in AGENTS},
+            {name: main.fields[name] for name in main.extra_names},
+            model.device,
+        )
+
+    def store(self, episode: dict[str, np.ndarray]) -> None:
+        """Keep ``episode`` in DIAL's replay if :attr:`keeps` says so."""
+        if self.keeps(episode):
+            self.replay.add(episode)
+
+    def hints(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
+        """The joint actions with the sender's message action chosen by the sign of its message."""
+        actions = actions.copy()
+        actions[:, 0] = hints_from_messages(
+            actions[:, 0], messages[AGENTS[0]].cpu().numpy(), self.model.channel.message_actions
+        )
+        return actions
+
+    def unroll(self, batch: EpisodeBatch) -> dict[str, CNetOutput]:
+        """The sender's unroll, then the receiver's with the sender's DRU messages as its tokens
+        after every step it heard one."""
+        model, channel = self.model, self.model.channel
+        sender = model._unroll(batch, AGENTS[0])
+        tokens = dru(sender.message[:, :-1], self.dru_sigma, self.message_scale)
+        receiver = batch.observations[AGENTS[1]]
+        heard = channel.heard(receiver[:, 1:]) & batch.mask
+        observations = with_live_tokens(receiver, heard, tokens, channel.token_index)
+        return {AGENTS[0]: sender, AGENTS[1]: model._unroll(batch, AGENTS[1], observations)}
+
+    def losses(self) -> dict[str, th.Tensor]:
+        """Both agents' TD losses on a batch of DIAL's replay, the receiver fed live messages."""
+        if len(self.replay) == 0:
+            return {}
+        batch = self.replay.sample(self.batch_size, self.model._rng)
+        losses = self.model._td_losses(batch, self.unroll(batch), self.replay)
+        return {f"dial_{name}": loss for name, loss in losses.items()}
+
+    def save(self, path: str | pathlib.Path | io.BufferedIOBase, verbose: int = 0) -> None:
+        """DIAL's replay beside the main one (``replay.pkl`` -> ``replay.dial.pkl``)."""
+        save_to_pkl(_dial_path(path), self.replay, verbose)
+
+    def load(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        self.replay = self.model._read_replay(_dial_path(path))
+
+
+def heard_a_token(model: RecurrentQAlgorithm) -> Callable[[dict[str, np.ndarray]], bool]:
+    """DIAL's own rule for its replay: the episodes in which the receiver heard a token."""
+    return lambda episode: bool(model.channel.heard(episode[f"obs/{AGENTS[1]}"][1:]).any())
+
+
+class DIALAlgorithm(RecurrentQAlgorithm):
+    """Adds DIAL (a :class:`DIALPart`: its replay of the episodes in which the receiver heard a
+    token, its update and its discretised hints) to a recurrent Q-learner.
+
+    :param dial_buffer_size: capacity of DIAL's replay in transitions.
     :param dial_batch_size: episodes per DIAL update (one with every gradient update).
     :param dru_sigma: std of the DRU's training noise (the paper does not give it).
     :param message_scale: the message is multiplied by this before the DRU (a larger scale lets a
@@ -72,88 +152,64 @@ class DIALAlgorithm(RecurrentQAlgorithm):
         message_scale: float = 5.0,
         **kwargs: Any,
     ):
-        if dial_buffer_size <= 0 or dial_batch_size <= 0:
-            raise ValueError(
-                f"dial_buffer_size and dial_batch_size must be > 0, got {dial_buffer_size}, {dial_batch_size}"
-            )
-        check_non_negative(dru_sigma=dru_sigma, message_scale=message_scale)
+        check_dial_arguments(dial_buffer_size, dial_batch_size, dru_sigma, message_scale)
         self.dial_buffer_size = dial_buffer_size
         self.dial_batch_size = dial_batch_size
         self.dru_sigma = float(dru_sigma)
         self.message_scale = float(message_scale)
         super().__init__(policy, env, **kwargs)
 
-    @property
-    def dial_active(self) -> bool:
-        """Whether DIAL's updates and discretised hints are on (always here; CTDUL: after discovery)."""
-        return True
-
     def _setup_model(self) -> None:
         super()._setup_model()
-        self.dial_replay_buffer = EpisodeReplayBuffer(
+        self.dial_part = DIALPart(
+            self,
             self.dial_buffer_size,
-            self.replay_buffer.max_length,
-            {a: self.replay_buffer.fields[f"obs/{a}"][0][0] for a in AGENTS},
-            {name: self.replay_buffer.fields[name] for name in self.replay_buffer.extra_names},
-            self.device,
+            self.dial_batch_size,
+            self.dru_sigma,
+            self.message_scale,
+            heard_a_token(self),
         )
-        self.policy.message_hints = self.dial_active
+        self.policy.message_hints = True
+
+    @property
+    def dial_replay_buffer(self) -> EpisodeReplayBuffer:
+        """DIAL's replay."""
+        return self.dial_part.replay
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "dial_replay_buffer"]
-
-    def _dial_keeps(self, episode: dict[str, np.ndarray]) -> bool:
-        """Whether DIAL's replay stores ``episode``: here, when the receiver heard a token in it."""
-        return bool(self.channel.heard(episode[f"obs/{AGENTS[1]}"][1:]).any())
+        return [*super()._excluded_save_params(), "dial_part"]
 
     def _store_episode(self, episode: dict[str, np.ndarray]) -> None:
         super()._store_episode(episode)
-        if self._dial_keeps(episode):
-            self.dial_replay_buffer.add(episode)
+        self.dial_part.store(episode)
 
     def _env_actions(self, actions: np.ndarray, messages: dict[str, th.Tensor]) -> np.ndarray:
-        actions = super()._env_actions(actions, messages)
-        if not self.dial_active:
-            return actions
-        actions = actions.copy()
-        actions[:, 0] = hints_from_messages(
-            actions[:, 0], messages[AGENTS[0]].cpu().numpy(), self.channel.message_actions
-        )
-        return actions
-
-    def _dial_unroll(self, batch: EpisodeBatch) -> dict[str, CNetOutput]:
-        """The sender's unroll, then the receiver's with the sender's DRU messages as its tokens
-        after every step it heard one."""
-        sender = self._unroll(batch, AGENTS[0])
-        tokens = dru(sender.message[:, :-1], self.dru_sigma, self.message_scale)
-        receiver = batch.observations[AGENTS[1]]
-        heard = self.channel.heard(receiver[:, 1:]) & batch.mask
-        observations = with_live_tokens(receiver, heard, tokens, self.channel.token_index)
-        return {AGENTS[0]: sender, AGENTS[1]: self._unroll(batch, AGENTS[1], observations)}
-
-    def _dial_losses(self) -> dict[str, th.Tensor]:
-        """Both agents' TD losses on a batch of DIAL's replay, the receiver fed live messages."""
-        if not self.dial_active or len(self.dial_replay_buffer) == 0:
-            return {}
-        batch = self.dial_replay_buffer.sample(self.dial_batch_size, self._rng)
-        losses = self._td_losses(batch, self._dial_unroll(batch), self.dial_replay_buffer)
-        return {f"dial_{name}": loss for name, loss in losses.items()}
+        return self.dial_part.hints(super()._env_actions(actions, messages), messages)
 
     def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
-        return {**super()._losses(batch, online), **self._dial_losses()}
+        return {**super()._losses(batch, online), **self.dial_part.losses()}
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """Both replays, DIAL's beside the main one (``replay.pkl`` -> ``replay.dial.pkl``)."""
         super().save_replay_buffer(path)
-        save_to_pkl(_dial_path(path), self.dial_replay_buffer, self.verbose)
+        self.dial_part.save(path, self.verbose)
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         super().load_replay_buffer(path)
-        self.dial_replay_buffer = self._read_replay(_dial_path(path))
+        self.dial_part.load(path)
 
     def set_parameters(self, load_path_or_dict, exact_match: bool = True, device="auto") -> None:
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
-        self.dial_replay_buffer.clear_cache()
+        self.dial_part.replay.clear_cache()
+
+
+def check_dial_arguments(buffer_size: int, batch_size: int, dru_sigma: float, message_scale: float) -> None:
+    """Refuse DIAL settings out of range, in one line."""
+    if buffer_size <= 0 or batch_size <= 0:
+        raise ValueError(
+            f"dial_buffer_size and dial_batch_size must be > 0, got {buffer_size}, {batch_size}"
+        )
+    check_non_negative(dru_sigma=dru_sigma, message_scale=message_scale)
 
 
 def _dial_path(path: str | pathlib.Path | io.BufferedIOBase) -> pathlib.Path:

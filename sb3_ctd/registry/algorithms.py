@@ -248,7 +248,7 @@ register_algorithm(
     AlgorithmSpec(
         CTDUL,
         "CTDL+IQL",
-        kwargs={"dial": False},
+        kwargs={"utilization": "iql"},
         description="ablation: CTDL, then IQL (no DIAL)",
         colour="#7b4173",
         experiments=("ctu_ablation",),
