@@ -62,9 +62,12 @@ GRAPH = {name: imports(path) for name, path in MODULES.items()}
 
 def test_the_maze_modules_import_one_way_and_nothing_else_of_the_package():
     maze = {name: deps for name, deps in GRAPH.items() if name.startswith("sb3_ctd.maze")}
-    helpers = {"sb3_ctd.maze.cache", "sb3_ctd.maze.sampling"}  # generic: they import nothing of ours
+    # generic: they import nothing of ours (the channel's maths are shared with the learners)
+    channel = {"sb3_ctd.channel", "sb3_ctd.channel.sampling", "sb3_ctd.channel.information"}
+    helpers = {"sb3_ctd.maze.cache"} | channel
     assert maze["sb3_ctd.maze.config"] == set()
-    assert all(maze[helper] == set() for helper in helpers)
+    assert maze["sb3_ctd.maze.cache"] == set()
+    assert not any(m.startswith("sb3_ctd.maze") for name in channel for m in _reachable(name))
     assert maze["sb3_ctd.maze.core"] <= {"sb3_ctd.maze.config"} | helpers
     for leaf in ("sb3_ctd.maze.mi", "sb3_ctd.maze.belief"):
         assert maze[leaf] <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core"} | helpers
@@ -72,7 +75,7 @@ def test_the_maze_modules_import_one_way_and_nothing_else_of_the_package():
         maze["sb3_ctd.maze.layouts"]
         <= {"sb3_ctd.maze.config", "sb3_ctd.maze.core", "sb3_ctd.maze.mi"} | helpers
     )
-    assert all(dep.startswith("sb3_ctd.maze") for deps in maze.values() for dep in deps)
+    assert all(dep.startswith("sb3_ctd.maze") or dep in helpers for deps in maze.values() for dep in deps)
 
 
 def _cycle_through(start: str) -> list[str] | None:
@@ -100,3 +103,36 @@ def test_no_module_reaches_itself_through_imports(module):
 def test_the_graph_sees_function_level_imports():
     # the check is only as good as its parser: an import inside a function counts
     assert "sb3_ctd.envs.render" in GRAPH["sb3_ctd.envs.pbmaze"]
+
+
+LEARNER_PACKAGES = ("iql", "obl", "ctdl", "dial", "ctdul", "qmix", "maa2c", "si")
+
+
+def _is_learner_module(name: str) -> bool:
+    """The algorithm folders and the machinery they share in ``common/`` (evaluation and the
+    callbacks compute the maze's metrics: they are not learner code)."""
+    parts = name.split(".")
+    if len(parts) < 2:
+        return False
+    shared = parts[1] == "common" and not ({"evaluation", "callbacks"} & set(parts))
+    return parts[1] in LEARNER_PACKAGES or shared
+
+
+def _reachable(module: str) -> set[str]:
+    seen: set[str] = set()
+    stack = [module]
+    while stack:
+        for dep in GRAPH.get(stack.pop(), ()):
+            if dep not in seen:
+                seen.add(dep)
+                stack.append(dep)
+    return seen
+
+
+@pytest.mark.parametrize("module", sorted(m for m in MODULES if _is_learner_module(m)))
+def test_learners_read_the_channel_protocol_not_the_maze(module):
+    reached = {m for m in _reachable(module) if m.startswith(("sb3_ctd.maze", "sb3_ctd.envs"))}
+    assert not reached, f"{module} reaches {sorted(reached)}"
+    text = MODULES[module].read_text()
+    for name in ("message_delivered", "fastest_delivery_step", "maze_state", "PBMazeConfig"):
+        assert name not in text, f"{module} names the simulator's {name}"
