@@ -249,6 +249,8 @@ def file_error(error: OSError, out: Path | None = None) -> SettingsError:
         remedy = "free some space, then run the same command again"
     elif error.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
         remedy = "make it writable, or write elsewhere"
+    elif error.errno in (errno.EEXIST, errno.ENOTDIR):  # a directory to make, a file there
+        remedy = "a file is in the way of a directory: move it, or write elsewhere"
     else:
         remedy = "check the path, or write elsewhere"
     kept = ""

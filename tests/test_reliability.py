@@ -284,6 +284,16 @@ def test_analyze_refuses_an_out_that_is_a_file_before_analysing(tmp_path: Path, 
     assert f"{file} is a file, not a directory; use another --out" in one_line_error()
 
 
+def test_any_command_writing_under_a_file_is_one_line(tmp_path: Path, one_line_error):
+    file = tmp_path / "f"
+    file.write_text("mine")
+    assert main(["experiment", "heatmap", "--out", str(file / "maps")]) == 2
+    assert (
+        f"{file / 'maps'}: Not a directory; a file is in the way of a directory: move it" in one_line_error()
+    )
+    assert file.read_text() == "mine"
+
+
 @pytest.mark.parametrize("name", ["config.json", "checkpoint/state.json", "state.json"])
 def test_a_corrupt_run_file_is_one_line_naming_it_and_the_remedy(name, tmp_path: Path, one_line_error):
     out = tmp_path / "run"
