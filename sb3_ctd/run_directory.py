@@ -77,9 +77,11 @@ class Checkpoint:
     note: str | None = None
 
 
-def check_output_dir(path: Path, field: str = "out", writable: bool = True) -> None:
-    """A :class:`SettingsError` naming ``field`` unless ``path`` is a directory or one can be made
-    there (no file on the way), and, if ``writable``, the nearest existing one is writable."""
+def check_output_dir(path: Path, writable: bool = True) -> None:
+    """A :class:`SettingsError` naming the ``out`` setting unless ``path`` is a directory or one
+    can be made there (no file on the way), and, if ``writable``, the nearest existing one is
+    writable."""
+    field = "out"
     if path.exists() and not path.is_dir():
         raise SettingsError(f"{path} is a file, not a directory; use another {FIELD}", field)
     existing = path
