@@ -32,6 +32,7 @@ from sb3_ctd.common.callbacks import (
     EpisodeProgressBarCallback,
     ProgressLogCallback,
     StopTrainingOnSolved,
+    deferred_signals,
     solved_streak,
     write_json_atomic,
 )
@@ -286,14 +287,16 @@ def _learn(
 
 
 def _save_model_atomic(model: RecurrentMultiAgentAlgorithm, path: Path) -> None:
-    """``model.save(path)`` whole or not at all: saved beside ``path``, then renamed over it."""
+    """``model.save(path)`` whole or not at all: saved beside ``path``, then renamed over it
+    (Ctrl-C and SIGTERM wait for it)."""
     tmp = path.with_name(f"tmp-{path.name}")
-    try:
-        model.save(tmp)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    os.replace(tmp, path)
+    with deferred_signals():
+        try:
+            model.save(tmp)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        os.replace(tmp, path)
 
 
 def _stopper(settings: TrainSettings) -> StopTrainingOnSolved | None:

@@ -11,6 +11,7 @@ import importlib
 import json
 import os
 import shutil
+import signal
 import zipfile
 from pathlib import Path
 
@@ -341,6 +342,30 @@ def test_a_kill_between_the_checkpoints_renames_resumes_from_the_last_whole_one(
     final = state(out)
     assert final["episodes"] >= 24
     assert load_model(out / "model.zip").num_timesteps == final["timesteps"] == state(live)["timesteps"]
+
+
+def test_ctrl_c_or_sigterm_during_a_checkpoint_waits_for_it_to_be_written(
+    tmp_path: Path, monkeypatch, capsys
+):
+    out = tmp_path / "run"
+    save_replay = IQL.save_replay_buffer
+    started: list[Path] = []
+    written: list[Path] = []
+
+    def signalled_while_saving(self, path):
+        started.append(Path(path))
+        os.kill(os.getpid(), signal.SIGTERM)  # what a scheduler sends; Ctrl-C's SIGINT acts the same
+        save_replay(self, path)  # the interrupt waits: this file and the checkpoint are written whole
+        written.append(Path(path))
+
+    monkeypatch.setattr(IQL, "save_replay_buffer", signalled_while_saving)
+    capsys.readouterr()
+    assert main(argv(out, episodes=24)) == 130
+    assert written == started  # every save went on, the one the signal arrived in too
+    err = capsys.readouterr().err
+    kept = state(out / "checkpoint")
+    assert f"interrupted: checkpoint at {kept['episodes']} episodes saved" in err and "Traceback" not in err
+    assert kept["files"] == {k: v for k, v in file_digests(out / "checkpoint").items() if k != "state.json"}
 
 
 def test_a_kill_while_saving_the_final_model_leaves_none_and_the_same_command_finishes(

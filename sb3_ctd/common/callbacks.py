@@ -11,8 +11,11 @@ import hashlib
 import json
 import os
 import shutil
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -264,31 +267,57 @@ class EpisodeCheckpointCallback(EpisodeCallback):
 
     def save(self) -> None:
         """Write the checkpoint of the model as it is now (also called on an interrupt or a crash,
-        and at the end of training, so that a larger budget continues from it)."""
+        and at the end of training, so that a larger budget continues from it). Ctrl-C and
+        SIGTERM wait for it to end (:func:`deferred_signals`)."""
         staging = self.save_path.with_name(self.save_path.name + NEW_SUFFIX)
         previous = self.save_path.with_name(self.save_path.name + OLD_SUFFIX)
-        shutil.rmtree(staging, ignore_errors=True)  # a save cut short earlier
-        try:
-            staging.mkdir(parents=True)
-            self.model.save(staging / "model.zip")
-            self.model.save_replay_buffer(staging / "replay.pkl")
-            state = {
-                "episodes": self.n_episodes,
-                "timesteps": self.num_timesteps,
-                "wall_time_s": round(self.wall_time, 3),
-                "files": file_digests(staging),
-            }
-            (staging / "state.json").write_text(json.dumps(state, indent=1))
-        except BaseException:
-            shutil.rmtree(staging, ignore_errors=True)  # give a full disk its space back
-            raise
-        shutil.rmtree(previous, ignore_errors=True)  # left by a save killed while removing it
-        if self.save_path.exists():
-            os.replace(self.save_path, previous)
-        os.replace(staging, self.save_path)
-        shutil.rmtree(previous, ignore_errors=True)
+        with deferred_signals():
+            shutil.rmtree(staging, ignore_errors=True)  # a save cut short earlier
+            try:
+                staging.mkdir(parents=True)
+                self.model.save(staging / "model.zip")
+                self.model.save_replay_buffer(staging / "replay.pkl")
+                state = {
+                    "episodes": self.n_episodes,
+                    "timesteps": self.num_timesteps,
+                    "wall_time_s": round(self.wall_time, 3),
+                    "files": file_digests(staging),
+                }
+                (staging / "state.json").write_text(json.dumps(state, indent=1))
+            except BaseException:
+                shutil.rmtree(staging, ignore_errors=True)  # give a full disk its space back
+                raise
+            shutil.rmtree(previous, ignore_errors=True)  # left by a save killed while removing it
+            if self.save_path.exists():
+                os.replace(self.save_path, previous)
+            os.replace(staging, self.save_path)
+            shutil.rmtree(previous, ignore_errors=True)
         if self.verbose >= 1:
             print(f"Checkpoint at {self.n_episodes} episodes in {self.save_path}")
+
+
+@contextmanager
+def deferred_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM wait until the block ends, then act as they would have (Ctrl-C raises
+    its ``KeyboardInterrupt`` there, a default SIGTERM ends the process): an interrupt cannot land
+    inside a file being written (torch then fails with its own error instead). Python handles
+    signals in the main thread only: elsewhere the block runs as it is, and so do signals ignored
+    or handled outside Python."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    deferred = {sig: handler for sig, handler in previous.items() if handler not in (signal.SIG_IGN, None)}
+    for sig in deferred:
+        signal.signal(sig, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in deferred.items():
+            signal.signal(sig, handler)
+    if caught:
+        signal.raise_signal(caught[0])
 
 
 def file_digests(folder: Path) -> dict[str, str]:
