@@ -29,7 +29,6 @@ from sb3_ctd.si import SI
 from sb3_ctd.version import __version__
 
 
-
 def _register() -> None:
     specs = {
         "sb3_ctd/SPBMaze-v0": "sb3_ctd.envs.pbmaze:make_spbmaze",

@@ -165,7 +165,7 @@ def _state_of(maze: Maze, sender_obs: np.ndarray, receiver_obs: np.ndarray, t: i
 def assert_episodes_follow_the_maze(buffer, config: PBMazeConfig) -> int:
     """Every episode stored in ``buffer`` is a true episode of the maze: it starts in the maze's
     start state, each stored joint action leads from one stored observation pair to the next with
-    the stored reward (the delivery draw taken from the stored ``message_delivered``), and it ends
+    the stored reward (the delivery draw read from the token of the next stored observation), and it ends
     exactly where the maze ends it (an exit or the episode limit). Returns the episodes checked."""
     maze = Maze.from_config(config)
     n = len(buffer)
@@ -173,7 +173,7 @@ def assert_episodes_follow_the_maze(buffer, config: PBMazeConfig) -> int:
     batch = buffer.get(np.arange(n))
     obs = {a: batch.observations[a].numpy() for a in AGENTS}
     actions, rewards = batch.actions.numpy(), batch.rewards.numpy()
-    terminated, delivered = batch.terminated.numpy(), batch.extras["message_delivered"].numpy()
+    terminated, delivered = batch.terminated.numpy(), obs["receiver"][:, 1:, -1] != 0
     for i, length in enumerate(batch.lengths.tolist()):
         state = _state_of(maze, obs["sender"][i, 0], obs["receiver"][i, 0], 0)
         start = maze.reset_state(state.goal)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import csv
 import json
 
 import pytest
 
-from sb3_ctd.experiments import layouts
+from sb3_ctd import evaluate
+from sb3_ctd.experiments import ctu, layouts
+from sb3_ctd.registry import load_model, make_env
 from sb3_ctd.settings import SettingsError
 
 TINY = ["--quick", "--seeds", "1", "--episodes", "4", "--eval-freq", "2", "--eval-episodes", "2"]
@@ -27,7 +30,19 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
         "test_sampled_return",
         "ending",
     }
-    assert -0.5 <= seed["test_greedy_return"] <= 1.0 and seed["episodes"] >= 4
+    assert seed["episodes"] >= 4
+    # the table is what the run's files say: its evaluations, and its model replayed on the test goals
+    run_dir = tmp_path / "dev" / "far-booth" / "ctdul" / "seed_0"
+    with (run_dir / "eval.csv").open() as file:
+        rows = [{k: float(v) for k, v in row.items() if v != ""} for row in csv.DictReader(file)]
+    assert seed["ending"] == layouts.ending(rows)
+    episodes, returns = [r["episodes"] for r in rows], [r["mean_return"] for r in rows]
+    assert seed["solved_from_episode"] == ctu.solved_from(episodes, returns)
+    model = load_model(run_dir / "model.zip")
+    config = json.loads((run_dir / "config.json").read_text())["run"]
+    env = make_env(config["env_id"], ctu.MAX_EVAL_ENVS, ctu.TEST_SEED, config["env_kwargs"])
+    replayed = evaluate(model, env, ctu.TEST_EPISODES, deterministic=True, seed=ctu.TEST_SEED)
+    assert seed["test_greedy_return"] == pytest.approx(replayed["mean_return"])
     assert data["optimal_steps_to_booth"] == {"mirrored": 3, "far-booth": 6}
     for figure in ("layouts_dev.png", "layouts_dev_returns.png", "layouts_dev_runs.png"):
         assert (tmp_path / figure).stat().st_size > 0

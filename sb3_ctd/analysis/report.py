@@ -44,7 +44,7 @@ def load_policy(path: str | Path) -> tuple[RecurrentPolicy, PBMazeConfig | None]
         raise ValueError(f"{path}: not a model or policy zip ({error})") from error
     if is_model:
         model = load_model(path)
-        return model.policy, model.maze_config
+        return model.policy, model.env_identity
     try:
         return MlpLstmPolicy.load(str(path), device="cpu"), None
     except Exception as error:  # torch.load fails in many ways on a foreign zip

@@ -189,9 +189,8 @@ def channel_of(env: Any, needed_by: str = "sb3-ctd", identity: Any = None) -> Ch
     first = channels[0]
     other = next((c.identity for c in channels[1:] if c.identity != first.identity), None)
     if other is not None:
-        raise ValueError(
-            f"{needed_by} learns one task: the envs of this VecEnv differ ({_difference(first.identity, other)})"
-        )
+        difference = _difference(first.identity, other)
+        raise ValueError(f"{needed_by} learns one task: the envs of this VecEnv differ ({difference})")
     if identity is not None and first.identity != identity:
         raise ValueError(
             f"the env differs from the model's ({_difference(identity, first.identity)}): "

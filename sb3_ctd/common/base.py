@@ -198,7 +198,8 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self.n_threads = n_threads
         self.env_identity: Any = None
         self._algorithm = type(self).__name__  # saved with the model: load() checks it
-        self.sb3_ctd_version = __version__  # saved with the model
+        if _init_setup_model:  # a loaded model keeps the version that saved it until set up
+            self.sb3_ctd_version = __version__
         if _init_setup_model:
             self._setup_model()
 
@@ -221,12 +222,19 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         channel.require(name, *self._required_capabilities())
         return channel
 
+    @property
+    def saved_version(self) -> str:
+        """The sb3-ctd version that saved this model (this one for a new model); models of 0.1
+        recorded none. Read it before :meth:`_setup_model`, which records this version."""
+        return str(self.__dict__.get("sb3_ctd_version", "0.1.0"))
+
     def _setup_model(self) -> None:
         self._setup_lr_schedule()
         if "_rng" not in self.__dict__:  # load() restored the generator: the run goes on, not over
             self.set_random_seed(self.seed)  # also the learner's own generator (exploration, replay)
         if "maze_config" in self.__dict__:  # saved by version 0.1, before the channel protocol
             self.env_identity = self.__dict__.pop("maze_config")
+        self.sb3_ctd_version = __version__  # saved with the model (set up by this version)
         if self.env is not None:
             self.channel = self._env_channel()
             self.env_identity = self.channel.identity

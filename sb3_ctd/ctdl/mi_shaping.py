@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+
 from sb3_ctd.channel.information import mutual_information_torch
 from sb3_ctd.channel.protocol import AGENTS, ChannelProtocol
 from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec

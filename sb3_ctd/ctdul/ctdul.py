@@ -232,7 +232,7 @@ class CTDUL(CTDL):
         return self.stage == DISCOVERY and self.discovery_targets == "obl"
 
     def _setup_model(self) -> None:
-        if "sb3_ctd_version" not in self.__dict__ and "maze_config" in self.__dict__:  # saved by 0.1
+        if self.saved_version == "0.1.0":
             upgrade_saved_ctdul(self.__dict__)
         super()._setup_model()
         self.utilization_part: Utilization = UTILIZATIONS[self.utilization](self)

@@ -70,10 +70,10 @@ def _join(parts: list[tuple[np.ndarray, MazeState]], n: int) -> MazeState:
 
 
 def stack_states(per_env: Sequence[tuple[Maze, MazeState]]) -> PBMazeStates:
-    """The batch of the envs' ``simulator_state``."""
-    groups: dict[int, tuple[Maze, list[int]]] = {}
-    for i, (maze, _) in enumerate(per_env):
-        groups.setdefault(id(maze), (maze, []))[1].append(i)
+    """The batch of the envs' ``simulator_state``, the envs of one decoy layout in one group."""
+    groups: dict[Any, tuple[Maze, list[int]]] = {}
+    for i, (maze, _) in enumerate(per_env):  # one group per layout (envs compile their own Maze)
+        groups.setdefault((maze.config, maze.decoys), (maze, []))[1].append(i)
     state = MazeState(*map(np.stack, zip(*(s for _, s in per_env))))
     return PBMazeStates(state, tuple((maze, np.array(rows)) for maze, rows in groups.values()))
 

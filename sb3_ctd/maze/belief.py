@@ -61,9 +61,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sb3_ctd.channel.sampling import RngLike, sample_categorical, uniforms
 from sb3_ctd.maze.cache import per_maze
 from sb3_ctd.maze.core import ACTION_TOKEN, N_ACTIONS, Maze, MazeState
-from sb3_ctd.channel.sampling import RngLike, sample_categorical, uniforms
 
 #: Column of a token value in the core's token order ``TOKEN_VALUES = (0, -1, +1)``, indexed by token + 1.
 _TOKEN_COLUMN = np.array([1, 0, 2])

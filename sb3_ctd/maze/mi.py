@@ -21,7 +21,6 @@ from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import N_ACTIONS, Maze
 
 
-
 def mutual_information(token_probs: np.ndarray, policy: np.ndarray | None = None) -> np.ndarray:
     """I(A; O) in bits (numpy); ``policy`` defaults to uniform over the 7 actions (the MI reward)."""
     token_probs_t = torch.as_tensor(np.asarray(token_probs, dtype=np.float64))

@@ -10,9 +10,10 @@ import pytest
 import torch as th
 from helpers import assert_episodes_follow_the_maze, spbmaze, spbmaze_vec
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
 from torch import nn
 
-from sb3_ctd import IQL, OBL, evaluate
+from sb3_ctd import CTDL, CTDUL, IQL, OBL, evaluate
 from sb3_ctd.common.policies import MlpLstmPolicy
 from sb3_ctd.maze.core import AGENTS
 
@@ -107,9 +108,9 @@ def test_rollout_keeps_the_c_nets_messages():
     seen = []
 
     class Spy(IQL):
-        def _step_extras(self, context, infos):
+        def _step_extras(self, context, infos, next_obs):
             seen.append((context.observations, context.messages))
-            return super()._step_extras(context, infos)
+            return super()._step_extras(context, infos, next_obs)
 
     model = Spy("MlpLstmPolicy", spbmaze_vec(3, seed=0), seed=0, learning_starts=10**6)
     with th.no_grad():  # messages that differ from state to state
@@ -137,7 +138,7 @@ def test_learning_in_chunks_with_an_evaluation_on_the_training_env_in_between():
         assert model.num_timesteps == 130 * chunk
         evaluate(model, env, n_eval_episodes=2)
         assert len(model.replay_buffer) == model._episode_num
-        assert assert_episodes_follow_the_maze(model.replay_buffer, model.maze_config) == model._episode_num
+        assert assert_episodes_follow_the_maze(model.replay_buffer, model.env_identity) == model._episode_num
     assert model._n_updates > 0
 
 
@@ -201,14 +202,40 @@ class LookAlike(gym.Env):
         self.action_space = spbmaze().action_space
 
 
-def test_an_env_without_a_pbmaze_config_is_refused():
-    with pytest.raises(ValueError, match="needs a PBMaze environment"):
+def test_an_env_without_a_channel_protocol_is_refused():
+    with pytest.raises(ValueError, match="needs a cheap-talk env with a `channel`"):
         IQL("MlpLstmPolicy", LookAlike())
+
+
+@pytest.mark.parametrize("cls", [CTDL, CTDUL])
+def test_a_non_cheap_talk_env_is_refused_in_one_line_before_sb3s_checks(cls):
+    with pytest.raises(ValueError, match=f"{cls.__name__} needs a cheap-talk env"):
+        cls("MlpLstmPolicy", gym.make("CartPole-v1"))
+    with pytest.raises(ValueError, match=f"{cls.__name__} needs a cheap-talk env"):
+        cls("MlpLstmPolicy", "CartPole-v1")
+
+
+def test_an_env_is_needed_to_build_a_model_and_to_learn_after_load(tmp_path):
+    with pytest.raises(ValueError, match="CTDL needs an env"):
+        CTDL("MlpLstmPolicy", None)
+    IQL("MlpLstmPolicy", spbmaze(), seed=0).save(tmp_path / "iql.zip")
+    loaded = IQL.load(tmp_path / "iql.zip")
+    assert loaded.channel.episode_limit == 20 and loaded.env_identity == spbmaze().unwrapped.config
+    with pytest.raises(ValueError, match="no env to learn on: pass env= to IQL.load or call set_env"):
+        loaded.learn(100)
+    loaded.set_env(spbmaze())
+    loaded.learn(100)
+
+
+def test_a_vec_env_of_different_tasks_is_refused():
+    env = DummyVecEnv([lambda n=n: gym.make("sb3_ctd/MPBMaze-v0", noise=n) for n in (0.1, 0.5)])
+    with pytest.raises(ValueError, match="CTDL learns one task: the envs of this VecEnv differ.*noise"):
+        CTDL("MlpLstmPolicy", env)
 
 
 def test_set_env_refuses_another_maze():
     model = OBL("MlpLstmPolicy", gym.make("sb3_ctd/MPBMaze-v0", noise=0.5), seed=0)
-    with pytest.raises(ValueError, match="maze differs.*noise"):
+    with pytest.raises(ValueError, match="env differs from the model's.*noise"):
         model.set_env(gym.make("sb3_ctd/MPBMaze-v0", noise=0.1))
     model.set_env(gym.make("sb3_ctd/MPBMaze-v0", noise=0.5))  # the same maze is fine
-    assert model.maze_config.booths[2].noise == 0.5
+    assert model.env_identity.booths[2].noise == 0.5

@@ -108,7 +108,7 @@ def test_loading_a_model_of_another_algorithm_is_a_clear_error(saved_iql: Path):
 def test_loading_with_a_mismatched_env_is_a_clear_error(saved_iql: Path):
     with pytest.raises(ValueError, match="Observation spaces do not match"):
         IQL.load(saved_iql, env=gym.make("sb3_ctd/MPBMaze-v0"))
-    assert IQL.load(saved_iql, env=spbmaze()).maze_config.sender_length == 8
+    assert IQL.load(saved_iql, env=spbmaze()).env_identity.sender_length == 8
 
 
 def test_loading_a_foreign_sb3_model_names_it(tmp_path: Path):
@@ -123,6 +123,6 @@ def test_loading_a_foreign_sb3_model_names_it(tmp_path: Path):
 def test_load_refuses_another_maze(tmp_path):
     model = OBL("MlpLstmPolicy", gym.make("sb3_ctd/MPBMaze-v0", noise=0.5), seed=0)
     model.save(tmp_path / "obl.zip")
-    with pytest.raises(ValueError, match="maze differs"):
+    with pytest.raises(ValueError, match="env differs from the model.s.*noise"):
         OBL.load(tmp_path / "obl.zip", env=gym.make("sb3_ctd/MPBMaze-v0", noise=0.1))
-    assert OBL.load(tmp_path / "obl.zip").maze_config.booths[2].noise == 0.5
+    assert OBL.load(tmp_path / "obl.zip").env_identity.booths[2].noise == 0.5

@@ -7,12 +7,11 @@ import numpy as np
 import pytest
 import torch as th
 from helpers import QUICK_CTDUL, on_booths, spbmaze
-from scripted_pairs import Pair
 
 from sb3_ctd import CTDUL
 from sb3_ctd.common.docs import init_parameters
 from sb3_ctd.common.targets import lambda_returns, n_step_returns
-from sb3_ctd.ctdul.ctdul import REMOVED_OPTIONS
+from sb3_ctd.ctdul.compat import REMOVED_OPTIONS
 from sb3_ctd.ctdul.rewards import first_steps, listener_bonuses, listener_keys, one_shot_bonuses
 
 
@@ -129,7 +128,7 @@ def test_without_mi_ctdul_uses_no_mi_derived_signal():
     assert "mi" not in batch.extras and model.mi_origin is None
     assert model.listener_counts is not None  # the listener bonus is not MI-derived: it stays
     th.testing.assert_close(model._rewards(batch, 0), batch.rewards)  # no one-shot bonus
-    dial = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
+    dial = model.utilization_part.dial.replay.get(np.arange(len(model.utilization_part.dial.replay)))
     assert model.channel.heard(dial.observations["receiver"][:, 1:]).any(-1).all()  # DIAL's rule
 
 
@@ -139,8 +138,8 @@ def test_dials_replay_holds_the_episodes_in_which_high_mi_was_observed():
     stored = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
     high = ((stored.extras["mi"] >= model.high_mi) & stored.mask).any(-1)
     assert 0 < int(high.sum()) < len(high)  # some episodes reach a booth pair, some do not
-    assert len(model.dial_replay_buffer) == int(high.sum())
-    dial = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
+    assert len(model.utilization_part.dial.replay) == int(high.sum())
+    dial = model.utilization_part.dial.replay.get(np.arange(len(model.utilization_part.dial.replay)))
     assert ((dial.extras["mi"] >= model.high_mi) & dial.mask).any(-1).all()
 
 
@@ -149,17 +148,20 @@ def test_ctdul_takes_only_its_documented_parameters():
     assert "final_learning_rate" not in params and "temperature" not in params and "kwargs" not in params
     assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
     assert len(params) <= 36  # the API budget: SB3's DQN takes 25
-    for removed in ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size", "bonus_from_fastest"):
+    removed_options = ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size", "bonus_from_fastest")
+    for removed in (*removed_options, "dial"):
         with pytest.raises(TypeError, match=removed):
             CTDUL("MlpLstmPolicy", spbmaze(), **{removed: 1})
     model = CTDUL("MlpLstmPolicy", spbmaze(), buffer_size=2000, batch_size=8)
-    assert (model.dial_buffer_size, model.dial_batch_size) == (2000, 8)  # DIAL's replay as the main one
+    dial = model.utilization_part.dial  # DIAL's replay sized and sampled as the main one
+    assert (dial.replay.capacity, dial.batch_size) == (2000 // 20, 8)
 
 
 @pytest.mark.parametrize(("name", "value"), [("bonus_at_exit", True), ("utilization_beta", 0.05)])
 def test_a_model_trained_with_a_removed_option_is_refused_by_name(tmp_path, name, value):
     model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_CTDUL)
-    setattr(model, name, value)  # as an earlier version saved it
+    del model.sb3_ctd_version  # as version 0.1 saved it, with an option it had removed
+    setattr(model, name, value)
     model.save(tmp_path / "old.zip")
     with pytest.raises(ValueError, match=f"trained with {name}={value!r}"):
         CTDUL.load(tmp_path / "old.zip")
@@ -255,7 +257,7 @@ def test_mi_value_heads_learn_the_mi_return_and_ctdul_drops_them_at_the_switch(t
 
 def test_a_model_saved_with_the_earlier_options_loads_as_this_version_trains(tmp_path):
     model = CTDUL("MlpLstmPolicy", spbmaze(), seed=0, **QUICK_CTDUL)
-    del model.discovery_exploration
+    del model.discovery_exploration, model.sb3_ctd_version
     vars(model).update(  # as version 0.1 saved it: n-step targets and three discovery epsilons
         iql_n_steps=20,
         iql_lambda=None,

@@ -1,4 +1,4 @@
-"""DIAL: the live message's gradient path, the DRU, the hints, both replays, the mirrored exits."""
+"""DIAL: the live message's gradient path, the DRU, the hints, both replays."""
 
 from __future__ import annotations
 
@@ -25,20 +25,23 @@ def filled_dial(steps: int = 400, **kwargs) -> DIAL:
 
 def message_head_gradient(model: DIAL, batch) -> th.Tensor:
     model.policy.q_net.zero_grad()
-    online = model._dial_unroll(batch)
+    online = model.dial_part.unroll(batch)
     loss = model._td_losses(batch, online, model.dial_replay_buffer)["receiver_td_loss"]
     loss.backward()
     grad = model.policy.q_net["sender"].message.weight.grad
     return th.zeros(1) if grad is None else grad.abs().sum()
 
 
-def test_the_receivers_loss_trains_the_senders_message_head_through_delivered_steps_only():
+def test_the_receivers_loss_trains_the_senders_message_head_through_heard_steps_only():
     model = filled_dial(dru_sigma=0.0)
     batch = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
-    assert batch.extras["message_delivered"].any()
+    receiver = batch.observations["receiver"]
+    assert (receiver[:, 1:, -1] != 0).any(-1).all()  # DIAL's replay: every episode heard a token
     assert message_head_gradient(model, batch) > 0
-    no_flags = batch._replace(extras={**batch.extras, "message_delivered": th.zeros_like(batch.mask)})
-    assert message_head_gradient(model, no_flags) == 0.0
+    silent = receiver.clone()
+    silent[..., -1] = 0.0  # the same episodes with nothing heard
+    unheard = batch._replace(observations={**batch.observations, "receiver": silent})
+    assert message_head_gradient(model, unheard) == 0.0
 
 
 def test_live_tokens_replace_exactly_the_step_after_each_delivery():
@@ -46,7 +49,7 @@ def test_live_tokens_replace_exactly_the_step_after_each_delivery():
     obs[0, 2, -1] = 1.0  # the stored token after step 1
     delivered = th.tensor([[False, True, False]])
     live = th.tensor([[0.3, -0.7, 0.9]], requires_grad=True)
-    out = with_live_tokens(obs, delivered, live)
+    out = with_live_tokens(obs, delivered, live, token_index=2)
     assert out[0, :, -1].tolist() == pytest.approx([0.0, 0.0, -0.7, 0.0])
     assert th.equal(out[..., :-1], obs[..., :-1])
     out[0, :, -1].sum().backward()
@@ -76,7 +79,7 @@ def test_dru_in_training_and_at_execution():
 def test_hints_follow_the_sign_of_the_message_and_other_actions_stay():
     actions = np.array([5, 6, 5, 6, 0, 4])
     messages = np.array([0.5, 0.5, -0.5, -0.5, 0.5, -0.5])
-    np.testing.assert_array_equal(hints_from_messages(actions, messages), [6, 6, 5, 5, 0, 4])
+    np.testing.assert_array_equal(hints_from_messages(actions, messages, (5, 6)), [6, 6, 5, 5, 0, 4])
 
 
 def test_a_dial_model_hints_by_its_message_in_predict_and_rollout():
@@ -115,52 +118,6 @@ def test_a_checkpoint_of_a_dial_model_holds_both_replays(tmp_path):
     loaded = DIAL.load(tmp_path / "checkpoint" / "model.zip", env=on_booths())
     loaded.load_replay_buffer(tmp_path / "checkpoint" / "replay.pkl")
     assert len(loaded.dial_replay_buffer) == len(model.dial_replay_buffer) > 0
-
-
-@pytest.fixture(scope="module")
-def mirroring() -> DIAL:
-    """A DIAL model with mirrored exits whose replays hold 6 000 steps of random play from the booths."""
-    return filled_dial(steps=6000, dru_sigma=0.0, mirror_exits=True)
-
-
-def test_mirrored_exits_are_true_episodes_of_the_other_goal(mirroring):
-    """Replayed through the simulator with the other goal, the relabelled actions give exactly the
-    relabelled observations and rewards."""
-    from sb3_ctd.dial.dial import mirrored_exits
-    from sb3_ctd.maze.core import Maze
-
-    model = mirroring
-    maze = Maze.from_config(model.maze_config)
-    batch = model.replay_buffer.get(np.arange(len(model.replay_buffer)))
-    mirrored = mirrored_exits(maze, batch)
-    assert mirrored is not None and 0 < len(mirrored.lengths) < len(batch.lengths)
-    goals = mirrored.observations["sender"][:, 0, -2:].argmax(-1).numpy()  # [1, 0]: up
-    for i in range(len(mirrored.lengths)):
-        state = maze.reset_state(np.array(goals[i]))
-        length = int(mirrored.lengths[i])
-        for t in range(length + 1):
-            for agent, obs in (
-                ("sender", maze.sender_observation(state.sender, state.goal)),
-                ("receiver", maze.receiver_observation(state.receiver, state.token)),
-            ):
-                np.testing.assert_array_equal(mirrored.observations[agent][i, t].numpy(), obs)
-            if t == length:
-                break
-            a_s, a_r = mirrored.actions[i, t].numpy()
-            result = maze.step(state, np.array(a_s), np.array(a_r), np.array(0.0))
-            assert result.reward == pytest.approx(float(mirrored.rewards[i, t]))
-            state = result.state
-        assert result.terminated
-
-
-def test_mirrored_exits_reach_the_senders_message_head(mirroring):
-    model = mirroring
-    batch = model.dial_replay_buffer.get(np.arange(len(model.dial_replay_buffer)))
-    model.policy.q_net.zero_grad()
-    losses = model._mirror_losses(batch)
-    assert set(losses) == {"dial_mirror_receiver_td_loss"}
-    losses["dial_mirror_receiver_td_loss"].backward()
-    assert model.policy.q_net["sender"].message.weight.grad.abs().sum() > 0
 
 
 @pytest.mark.parametrize(

@@ -7,6 +7,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from helpers import MI_NOISELESS, spbmaze
@@ -314,7 +315,8 @@ def test_wrappers_are_recorded_in_the_spec_and_rebuild():
 
 
 def test_sb3_learns_on_the_wrapped_envs():
-    """Smoke: SB3's DQN and PPO run on the shaped joint-action and single-agent envs."""
+    """SB3's DQN and PPO train on the shaped joint-action and single-agent envs: their networks
+    take gradient steps (the shaping itself is checked step by step above)."""
     joint = DQN(
         "MultiInputPolicy",
         MIRewardWrapper(JointActionWrapper(spbmaze())),
@@ -322,7 +324,9 @@ def test_sb3_learns_on_the_wrapped_envs():
         buffer_size=1_000,
         seed=0,
     )
+    before = [p.detach().clone() for p in joint.q_net.parameters()]
     joint.learn(200)
+    assert any(not th.equal(a, b) for a, b in zip(before, joint.q_net.parameters()))  # trained
     single = PPO(
         "MlpPolicy",
         MIRewardWrapper(SingleAgentView(spbmaze(), "sender")),
@@ -331,7 +335,9 @@ def test_sb3_learns_on_the_wrapped_envs():
         n_epochs=2,
         seed=0,
     )
+    before = [p.detach().clone() for p in single.policy.parameters()]
     single.learn(128)
+    assert any(not th.equal(a, b) for a, b in zip(before, single.policy.parameters()))
     assert joint.num_timesteps == 200 and single.num_timesteps == 128
 
 

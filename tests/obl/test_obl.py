@@ -48,7 +48,7 @@ def test_receiver_fictitious_cell_is_real_and_token_comes_from_the_belief(rollou
     assert th.equal(fict[..., grids][mask], real_next[..., grids][mask])
     # a fictitious token needs the real receiver on its booth when it acted (the sender is drawn
     # from the belief, the receiver is real) ...
-    maze = rollout_model.maze
+    maze = Maze.from_config(rollout_model.env_identity)
     cells = batch.observations["receiver"][:, :-1, 2 * N_RECEIVER_CELLS : 3 * N_RECEIVER_CELLS].argmax(-1)
     heard = (fict[..., -1] != 0) & mask
     assert heard.sum() >= 10 and (cells[heard] == maze.receiver_booth).all()
@@ -91,7 +91,7 @@ def test_time_limit_is_a_fictitious_terminal(rollout_model):
 
 def _hand_batch(model, rewards, dones, mi):
     """One episode of 2 steps with fictitious fields set by hand."""
-    maze = model.maze
+    maze = Maze.from_config(model.env_identity)
     obs_s = maze.sender_observation(np.array([28 % 24, 29 % 24, 30 % 24]), np.zeros(3, dtype=int))
     obs_r = maze.receiver_observation(np.array([7, 6, 5]), np.zeros(3, dtype=int))
     fict_s = np.stack([obs_s[1:], obs_s[1:]], axis=1)
@@ -175,8 +175,8 @@ def test_receiver_belief_tracks_a_delivered_token():
     env = spbmaze_vec(1, seed=0)
     model = _ScriptedOBL("MlpLstmPolicy", env, seed=0, learning_starts=0, gradient_steps=0)
     model.learn(5)
-    booth = Maze.from_config(model.maze_config).sender_cell(7, 1)
-    alpha = model._belief["alpha"][0]
+    booth = Maze.from_config(model.env_identity).sender_cell(7, 1)
+    alpha = model._belief.alpha[0]
     assert alpha[booth] == pytest.approx(1.0)
     assert model._last_obs["receiver"][0, -1] == 0  # the token was transient
     before = model._collector.data["obs/receiver"][0, 4, -1]

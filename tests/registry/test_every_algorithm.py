@@ -39,17 +39,18 @@ NAMES = list(ALGORITHMS)
 CLASSES = sorted({spec.cls for spec in ALGORITHMS.values()}, key=lambda cls: cls.__name__)
 STEPS = 200
 N_ENVS = 2
-#: the losses an entry logs beyond each agent's TD loss (every Q-learner's)
+TD_LOSSES = {f"{a}_td_loss" for a in AGENTS}
+#: the losses an entry logs: each agent's TD loss (every Q-learner's, and so any new entry's
+#: unless it is listed here with its own)
 LOSSES = {
-    "iql_mi": {"sender_mi_loss"},
-    "ctdl": {"sender_mi_loss"},
-    "ctdul": {"sender_mi_loss"},
-    "ctdl_iql": {"sender_mi_loss"},
-    "iql_mi_dial": {"sender_mi_loss"},
+    "iql_mi": TD_LOSSES | {"sender_mi_loss"},
+    "ctdl": TD_LOSSES | {"sender_mi_loss"},
+    "ctdul": TD_LOSSES | {"sender_mi_loss"},
+    "ctdl_iql": TD_LOSSES | {"sender_mi_loss"},
+    "iql_mi_dial": TD_LOSSES | {"sender_mi_loss"},
     "qmix": {"td_loss"},
     "maa2c": {"critic_loss", *(f"{a}_{kind}_loss" for a in AGENTS for kind in ("actor", "entropy"))},
 }
-TD_LOSSES = {f"{a}_td_loss" for a in AGENTS}
 
 
 def train(name: str, seed: int, steps: int = STEPS):
@@ -99,22 +100,22 @@ def test_trains_on_true_episodes_of_the_maze_and_logs_its_losses(name, trained):
     spec = get_algorithm(name)
     assert type(model) is spec.cls and model.num_timesteps == STEPS
     for key, value in spec.env_overrides.items():  # the training env is the entry's
-        assert getattr(model.maze_config, key) == value
+        assert getattr(model.env_identity, key) == value
     assert model._n_updates > 0
     state = model.policy.state_dict()
     assert any(not th.equal(state[k], initial[k]) for k in state if ".q_net." in f".{k}")  # trained
     # every finished episode was stored whole, and is an episode the maze can produce
     assert len(episodes) == model._episode_num > 0
-    limit = model.maze_config.episode_limit
+    limit = model.channel.episode_limit
     dims = {a: model.observation_space[a].shape[0] for a in AGENTS}
     stored = EpisodeReplayBuffer(len(episodes) * limit, limit, dims, model._extra_fields())
     for episode in episodes:
         stored.add(episode)
-    assert assert_episodes_follow_the_maze(stored, model.maze_config) == len(episodes)
+    assert assert_episodes_follow_the_maze(stored, model.env_identity) == len(episodes)
     # the logs: the episode loop's statistics, and the loss as the sum of the named losses
     keys = set().union(*capture.rows)
     assert {"rollout/ep_rew_mean", "rollout/ep_len_mean", "time/episodes", "train/n_updates"} <= keys
-    losses = LOSSES.get(name, set()) | (set() if name in ("qmix", "maa2c") else TD_LOSSES)
+    losses = LOSSES.get(name, TD_LOSSES)
     assert {f"train/{loss}" for loss in losses} <= keys
     rows = [row for row in capture.rows if "train/loss" in row]
     assert rows
@@ -155,7 +156,7 @@ def test_save_then_load_give_the_same_policy(name, trained, observations, tmp_pa
     path = tmp_path / f"{name}.zip"
     model.save(path)
     for loaded in (type(model).load(path), load_model(path)):
-        assert type(loaded) is type(model) and loaded.maze_config == model.maze_config
+        assert type(loaded) is type(model) and loaded.env_identity == model.env_identity
         assert_same_policy(loaded, model, observations)
         state, again = model.policy.state_dict(), loaded.policy.state_dict()
         assert state.keys() == again.keys() and all(th.equal(state[k], again[k]) for k in state)
