@@ -148,8 +148,8 @@ def test_ctdul_takes_only_its_documented_parameters():
     assert "final_learning_rate" not in params and "temperature" not in params and "kwargs" not in params
     assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
     assert len(params) <= 36  # the API budget: SB3's DQN takes 25
-    removed_options = ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size", "bonus_from_fastest")
-    for removed in (*removed_options, "dial"):
+    names = ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size", "bonus_from_fastest", "dial")
+    for removed in names:
         with pytest.raises(TypeError, match=removed):
             CTDUL("MlpLstmPolicy", spbmaze(), **{removed: 1})
     model = CTDUL("MlpLstmPolicy", spbmaze(), buffer_size=2000, batch_size=8)

@@ -10,7 +10,7 @@ from helpers import spbmaze, spbmaze_vec
 
 from sb3_ctd import IQL, QMIX
 from sb3_ctd.common.buffers import EpisodeBatch
-from sb3_ctd.maze.core import AGENTS, MazeState
+from sb3_ctd.maze.core import AGENTS, Maze, MazeState
 from sb3_ctd.qmix import QMixer
 
 
@@ -182,7 +182,7 @@ def test_the_global_state_of_every_step_and_of_the_final_state_is_stored():
         receiver_obs = buffer.storage["obs/receiver"][i]
         np.testing.assert_array_equal(nexts[:n, 6], receiver_obs[1 : n + 1, -1])  # the token seen
     # the final state is that of the env when its episode ended (checked against the core)
-    maze = model.maze
+    maze = Maze.from_config(model.env_identity)
     first = MazeState(*(np.asarray(v) for v in (maze.sender_start, maze.receiver_start, 0, 0, 0)))
     start = maze.global_state(first)
     np.testing.assert_array_equal(

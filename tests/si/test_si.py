@@ -14,7 +14,7 @@ from sb3_ctd import SI
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.envs.pbmaze import PBMazeEnv
-from sb3_ctd.maze.core import AGENTS, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT
+from sb3_ctd.maze.core import AGENTS, HINT_DOWN, HINT_UP, LEFT, NOOP, RIGHT, Maze
 from sb3_ctd.registry import make_env
 from sb3_ctd.si import influence_reward
 
@@ -81,8 +81,10 @@ def test_the_learner_computes_the_influence_of_a_hint_through_the_receivers_recu
             q_values, messages, after = policy.step(obs_t, state)
         actions = np.array([action])
         context = StepContext({k: v[None] for k, v in obs.items()}, state, after, q_values, messages, actions)
+        # the token table of the state acted in, from the env's MI source, as the rollout reads it
+        model._token_tables = model.channel.mi.token_tables(model.channel.stack([env.simulator_state]))
         obs, _, _, _, info = env.step(actions[0])
-        rewards.append(float(model._influence(context, [info])[0]))
+        rewards.append(float(model._influence(context, [info], obs["receiver"][None])[0]))
         state, acted = after, (q_values, after)
     assert rewards[:3] == [0.0, 0.0, 0.0]  # off the channel: exactly 0
     assert info["message_delivered"] and obs["receiver"][-1] == -1
@@ -137,7 +139,7 @@ def test_rollout_stores_the_influence_on_live_steps_and_exactly_zero_elsewhere()
     buffer = model.replay_buffer
     batch = buffer.get(np.arange(len(buffer)))
     rewards = batch.extras["si_reward"].numpy()
-    maze = model.maze
+    maze = Maze.from_config(model.env_identity)
     n_s, n_r = maze.n_sender_cells, maze.n_receiver_cells
     sender = batch.observations["sender"][:, :-1, 2 * n_s : 3 * n_s].argmax(-1).numpy()
     receiver = batch.observations["receiver"][:, :-1, 2 * n_r : 3 * n_r].argmax(-1).numpy()
