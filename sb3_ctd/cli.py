@@ -31,6 +31,7 @@ from sb3_ctd import __version__
 from sb3_ctd.common.callbacks import format_duration
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.envs.pbmaze import maze_config
+from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import ACTION_NAMES
 from sb3_ctd.registry.algorithms import ALGORITHMS
 from sb3_ctd.registry.envs import make_env
@@ -159,7 +160,8 @@ def _analyze(args: argparse.Namespace) -> int:
     print(
         "greedy return with the channel "
         + ", ".join(f"{name} {returns[name]:.2f}" for name in ("intact", "constant", "noise", "negated"))
-        + f" (random guessing 0.25); goal-token MI {result['signalling']['mi_bits']:.2f} bits"
+        + f" (random guessing {PBMazeConfig.from_dict(result['config']).random_guess_return:.2f}); "
+        + f"goal-token MI {result['signalling']['mi_bits']:.2f} bits"
     )
     if "cross_play" in result:
         print(f"cross-play: same code in {result['cross_play']['shared_convention']:.0%} of pairs")

@@ -68,7 +68,7 @@ def test_the_evaluations_use_the_runs_own_eval_seed(tmp_path: Path, monkeypatch,
 
 # ---------------------------------------------------------------------------- the stop rule
 def test_a_solved_run_stops_and_stays_finished(tmp_path: Path, monkeypatch, tiny_settings):
-    monkeypatch.setattr(callbacks, "SOLVED_RETURN", -10.0)  # every evaluation holds it
+    monkeypatch.setattr(callbacks, "STOP_RETURN", -10.0)  # every evaluation holds it
     out = tmp_path / "run"
     result = train_run(tiny_settings(out, episodes=60, eval_freq=4, stop_when_solved=2), echo=False)
     rows = (out / "eval.csv").read_text().splitlines()[1:]
@@ -81,7 +81,7 @@ def test_a_solved_run_stops_and_stays_finished(tmp_path: Path, monkeypatch, tiny
 
 
 def test_an_unsolved_run_trains_to_its_budget(tmp_path: Path, monkeypatch, tiny_settings):
-    monkeypatch.setattr(callbacks, "SOLVED_RETURN", 10.0)  # no evaluation holds it
+    monkeypatch.setattr(callbacks, "STOP_RETURN", 10.0)  # no evaluation holds it
     out = tmp_path / "run"
     result = train_run(tiny_settings(out, episodes=12, eval_freq=4, stop_when_solved=1), echo=False)
     assert result.episodes >= 12 and not json.loads((out / "state.json").read_text())["solved"]

@@ -135,7 +135,8 @@ def plot(result: dict[str, Any]) -> Figure:
     ax.bar(range(len(BARS)), values.mean(0), color="#8fb3d9", label="mean over models")
     for row in values:
         ax.plot(range(len(BARS)), row, "o", color="#1f4e79", ms=4)
-    ax.axhline(0.25, ls="--", color="grey", lw=1, label="random guessing (0.25)")
+    guess = PBMazeConfig.from_dict(result["config"]).random_guess_return
+    ax.axhline(guess, ls="--", color="grey", lw=1, label=f"random guessing ({guess:.2f})")
     ax.set_xticks(range(len(BARS)), [b.replace("constant_", "constant\n") for b in BARS])
     ax.set_ylim(-0.6, 1.05)
     ax.set_ylabel("greedy task return")

@@ -148,8 +148,13 @@ class CTDEvalCallback(EpisodeCallback):
         return True if self.callback_after_eval is None else self.callback_after_eval.on_step()
 
 
-#: The greedy task return a run must hold to count as solved (:class:`StopTrainingOnSolved`).
-SOLVED_RETURN = 0.95
+#: A run has solved the maze from the first of ``SOLVED_RUN`` evaluations in a row whose greedy
+#: task return is at least ``SOLVED`` (and a final model is solved with a test return of at least
+#: ``SOLVED``): the experiments' criterion.
+SOLVED, SOLVED_RUN = 0.9, 5
+#: The greedy task return a run must hold for the stop rule to end it early
+#: (:class:`StopTrainingOnSolved`), stricter than ``SOLVED``: a run stops once it is beyond doubt.
+STOP_RETURN = 0.95
 
 
 class StopTrainingOnSolved(BaseCallback):
@@ -158,7 +163,7 @@ class StopTrainingOnSolved(BaseCallback):
     ``StopTrainingOnRewardThreshold``, but a single lucky evaluation does not stop a run.
 
     :param n_evals: consecutive evaluations at or above ``threshold`` (>= 1).
-    :param threshold: the return to hold (default: :data:`SOLVED_RETURN`).
+    :param threshold: the return to hold (default: :data:`STOP_RETURN`).
     :param streak: evaluations already held before training starts (a resumed run's, from its
         ``eval.csv``: :func:`solved_streak`).
     """
@@ -170,7 +175,7 @@ class StopTrainingOnSolved(BaseCallback):
         if n_evals < 1:
             raise ValueError(f"n_evals must be >= 1, got {n_evals}")
         self.n_evals, self.streak = n_evals, streak
-        self.threshold = SOLVED_RETURN if threshold is None else threshold
+        self.threshold = STOP_RETURN if threshold is None else threshold
 
     @property
     def solved(self) -> bool:
@@ -186,8 +191,8 @@ class StopTrainingOnSolved(BaseCallback):
 
 def solved_streak(returns: list[float], threshold: float | None = None) -> int:
     """How many of the last ``returns`` in a row are ``>= threshold`` (default:
-    :data:`SOLVED_RETURN`)."""
-    threshold = SOLVED_RETURN if threshold is None else threshold
+    :data:`STOP_RETURN`)."""
+    threshold = STOP_RETURN if threshold is None else threshold
     streak = 0
     for value in reversed(returns):
         if not value >= threshold:

@@ -14,11 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from sb3_ctd.common.callbacks import SOLVED_RETURN
+from sb3_ctd.common.callbacks import STOP_RETURN
+from sb3_ctd.experiments.ctu import RANDOM_GUESS
 
 REPRODUCED, DIFFERS = "reproduced", "differs"
-#: The expected task return of a receiver that guesses its exit (the paper, section 6.2).
-RANDOM_GUESS = 0.25
 #: At or below random guessing: the mean test return over seeds at most this (0.25 plus twice
 #: the standard error of 200 test episodes of a guessing receiver, 0.75 / sqrt(200)), no seed solved.
 GUESS_AT_MOST = RANDOM_GUESS + 0.1
@@ -245,7 +244,7 @@ def _solved(entry: Mapping[str, Any]) -> str:
 
 def _guessing(label: str, entry: Mapping[str, Any], figure: str, paper: str) -> Claim:
     tests = _tests(entry)
-    solved = sum(1 for t in tests if t >= SOLVED_RETURN)
+    solved = sum(1 for t in tests if t >= STOP_RETURN)
     sampled = [s["test_sampled_return"] for s in entry["seeds"].values() if "test_sampled_return" in s]
     ours = f"test return {_seeds(tests)}; solved {solved}/{len(tests)}"
     if sampled:  # its own behaviour: for a stochastic actor, greedy play is not what it does
@@ -265,7 +264,7 @@ def ctu_claims(data: Mapping[str, Any], lead: str = "CTDUL") -> list[Claim]:
     """The CTU figure (``ctu.json``): CTDUL solves SPBMaze, every baseline stays at random guessing."""
     figure, summary = "Figure 4 (left): cheap talk utilization", data["summary"]
     tests = _tests(summary[lead])
-    solved = sum(1 for t in tests if t >= SOLVED_RETURN)
+    solved = sum(1 for t in tests if t >= STOP_RETURN)
     rows = [
         Claim(
             figure,
@@ -274,7 +273,7 @@ def ctu_claims(data: Mapping[str, Any], lead: str = "CTDUL") -> list[Claim]:
             f"test return {_seeds(tests)}; solved from {_solved(summary[lead])} episodes",
             _verdict(
                 solved == len(tests),
-                f"test return >= {SOLVED_RETURN} in every seed",
+                f"test return >= {STOP_RETURN} in every seed",
                 f"{solved}/{len(tests)} seeds solve",
             ),
         )
@@ -330,13 +329,13 @@ def additions_claims(data: Mapping[str, Any], lead: str = "CTDUL") -> list[Claim
     """CTDUL without each of the package's additions (``ctu_additions.json``): not in the paper,
     reported with the seeds each removal loses."""
     figure, summary = "Not in the paper: what CTDUL's additions carry", data["summary"]
-    full = sum(1 for t in _tests(summary[lead]) if t >= SOLVED_RETURN)
+    full = sum(1 for t in _tests(summary[lead]) if t >= STOP_RETURN)
     rows = []
     for label, entry in summary.items():
         if label not in ADDITIONS:
             continue
         tests = _tests(entry)
-        solved = sum(1 for t in tests if t >= SOLVED_RETURN)
+        solved = sum(1 for t in tests if t >= STOP_RETURN)
         rows.append(
             Claim(
                 figure,

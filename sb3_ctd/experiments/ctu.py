@@ -19,7 +19,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sb3_ctd.common.callbacks import SOLVED_RETURN
+from sb3_ctd.common.callbacks import SOLVED, SOLVED_RUN, STOP_RETURN
 from sb3_ctd.common.evaluation import evaluate
 from sb3_ctd.common.save_util import read_saved_data
 from sb3_ctd.experiments import plotting, presets
@@ -53,9 +53,8 @@ METRICS = {
     "train_return_mean": "running training return (IR included)",
     "delivery_fraction": "greedy delivery fraction",
 }
-RANDOM_GUESS = 0.25
-#: A seed has solved the maze from the first evaluation of this many in a row at >= SOLVED.
-SOLVED, SOLVED_RUN = 0.9, 5
+#: The expected task return of a receiver that guesses its exit on SPBMaze.
+RANDOM_GUESS = PBMazeConfig.spbmaze().random_guess_return
 #: Every final model is also played greedily on this many test episodes (a fixed seed, not the
 #: evaluations'): a 20-episode evaluation of a receiver that always takes one exit reads anywhere
 #: in 0.1-0.4 by its goals alone; 200 episodes read 0.25 +- 0.05.
@@ -146,7 +145,7 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict]:
             "seeds": seeds,
             "final_greedy_return_mean": float(np.mean(finals)) if finals else None,
             "test_greedy_return_mean": float(np.mean(tests)) if tests else None,
-            "seeds_at_or_above_0.95": sum(1 for t in tests if t >= SOLVED_RETURN),
+            "seeds_at_or_above_0.95": sum(1 for t in tests if t >= STOP_RETURN),
         }
     return summary
 

@@ -21,7 +21,14 @@ import numpy as np
 from sb3_ctd.envs import PBMazeEnv
 from sb3_ctd.envs.render import render_rgb_array
 from sb3_ctd.experiments import plotting, presets
-from sb3_ctd.experiments.ctu import SOLVED, SOLVED_RUN, solved_from, switch_episode, test_returns
+from sb3_ctd.experiments.ctu import (
+    RANDOM_GUESS,
+    SOLVED,
+    SOLVED_RUN,
+    solved_from,
+    switch_episode,
+    test_returns,
+)
 from sb3_ctd.experiments.runner import (
     TrainJob,
     add_common_arguments,
@@ -40,9 +47,9 @@ from sb3_ctd.settings import FIELD, SettingsError
 
 #: The preset (``presets/layouts.toml``).
 PRESET = presets.load("layouts")
-#: A run has discovered the channel at its first evaluation with the channel live this share of
-#: the episode's steps or more.
-LIVE_AT_LEAST = 0.5
+#: A layout run has discovered the channel at its first evaluation with the channel live this
+#: share of the episode's steps or more (the paper's CTD claim asks more: ``claims.LIVE_AT_LEAST``).
+LIVE_FROM = 0.5
 #: :func:`ending` reads a run's last this many evaluations, as many as a solved run must hold.
 ENDING_EVALUATIONS = SOLVED_RUN
 
@@ -111,13 +118,13 @@ def jobs_for(args: argparse.Namespace, configs: dict[str, PBMazeConfig]) -> list
 
 
 def discovery_episode(rows: Sequence[dict[str, float]]) -> float | None:
-    """The first evaluation's episode with the channel live :data:`LIVE_AT_LEAST` of the steps."""
-    return next((r["episodes"] for r in rows if r.get("channel_live_fraction", 0.0) >= LIVE_AT_LEAST), None)
+    """The first evaluation's episode with the channel live :data:`LIVE_FROM` of the steps."""
+    return next((r["episodes"] for r in rows if r.get("channel_live_fraction", 0.0) >= LIVE_FROM), None)
 
 
 def ending(rows: Sequence[dict[str, float]], last: int = ENDING_EVALUATIONS) -> str | None:
     """How a run's ``last`` evaluations end, what its agents do: ``"solved"`` (a greedy return of
-    :data:`~sb3_ctd.experiments.ctu.SOLVED` or more on average, however the agents get it), else
+    :data:`~sb3_ctd.common.callbacks.SOLVED` or more on average, however the agents get it), else
     ``"no delivery"`` (a message delivered in fewer than half the episodes: no discovery, or the
     agents stopped meeting),
     ``"no exit after a token"`` (the receiver never leaves after hearing one), ``"one token
@@ -197,7 +204,7 @@ def plot_returns(summary: dict[str, dict[str, Any]], layouts_: Sequence[str], pa
             colour = plotting.COLOURS.get(label, "grey")
             ax.bar(x, np.mean(values), width, color=colour, alpha=0.6, label=label if j == 0 else None)
             ax.scatter([x] * len(values), values, color=colour, s=8, zorder=3)
-    ax.axhline(0.25, color="grey", ls=":", lw=1, label="random guess")
+    ax.axhline(RANDOM_GUESS, color="grey", ls=":", lw=1, label="random guess")
     ax.set_xticks(range(len(layouts_)), layouts_, rotation=30, fontsize=7)
     ax.set_ylabel("greedy task return, 200 test episodes")
     ax.set_ylim(-0.55, 1.05)

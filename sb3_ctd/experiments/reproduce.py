@@ -24,7 +24,7 @@ from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-from sb3_ctd.common.callbacks import SOLVED_RETURN, format_duration
+from sb3_ctd.common.callbacks import STOP_RETURN, format_duration
 from sb3_ctd.experiments import report
 from sb3_ctd.settings import FIELD, SettingsError
 
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=BUDGETS,
         default=BUDGETS[0],
         help="fast (default): the same budget for every method of a figure, CTU runs stopped once "
-        f"solved (greedy return >= {SOLVED_RETURN} for 20 evaluations); paper: the paper's episodes",
+        f"solved (greedy return >= {STOP_RETURN} for 20 evaluations); paper: the paper's episodes",
     )
     parser.add_argument(
         "--quick", action="store_true", help="a smoke run in seconds (tiny budgets): not a result"

@@ -218,6 +218,12 @@ class PBMazeConfig:
         return self._booth_names
 
     @property
+    def random_guess_return(self) -> float:
+        """The expected task return of a receiver that guesses its exit: half the correct exit's
+        reward and half the wrong one's (0.25 in the paper's mazes)."""
+        return (self.correct_reward + self.wrong_reward) / 2
+
+    @property
     def n_decoys(self) -> int:
         return self.decoys if isinstance(self.decoys, int) else len(self.decoys)
 
