@@ -32,7 +32,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd import __version__
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
-from sb3_ctd.common.callbacks import NEW_SUFFIX, OLD_SUFFIX, file_digests, write_json_atomic
+from sb3_ctd.common.checkpoints import NEW_SUFFIX, OLD_SUFFIX, file_digests, write_json_atomic
 from sb3_ctd.registry.envs import resolve_env_id
 from sb3_ctd.registry.loader import load_model
 from sb3_ctd.registry.models import hyperparameters

@@ -28,14 +28,12 @@ from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.callbacks import (
     CTDEvalCallback,
     EpisodeCallback,
-    EpisodeCheckpointCallback,
     EpisodeProgressBarCallback,
     ProgressLogCallback,
     StopTrainingOnSolved,
-    deferred_signals,
     solved_streak,
-    write_json_atomic,
 )
+from sb3_ctd.common.checkpoints import EpisodeCheckpointCallback, deferred_signals, write_json_atomic
 from sb3_ctd.registry.envs import make_env
 from sb3_ctd.registry.models import make_model
 from sb3_ctd.run_directory import (
@@ -134,7 +132,7 @@ def train_run(
 
     An interrupt (Ctrl-C) saves a checkpoint and raises :class:`TrainingInterrupted`; any other
     error but a failed write saves one too before it propagates, so a crash never loses what was
-    learned. A checkpoint is whole or absent (:class:`~sb3_ctd.common.callbacks.EpisodeCheckpointCallback`),
+    learned. A checkpoint is whole or absent (:class:`~sb3_ctd.common.checkpoints.EpisodeCheckpointCallback`),
     and so is ``model.zip``.
 
     With an episode budget, training stops at the step on which the budget's last episode ends:

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from sb3_ctd.cli import main, parse_kwargs
-from sb3_ctd.common import callbacks
+from sb3_ctd.common import checkpoints
 from sb3_ctd.experiments import ctd
 from sb3_ctd.experiments.runner import QUICK_NOTE
 
@@ -149,13 +149,13 @@ def test_other_settings_in_the_same_directory_are_refused(trained: Path, one_lin
 
 def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path: Path, monkeypatch, capsys):
     out = tmp_path / "run"
-    save = callbacks.EpisodeCheckpointCallback._on_episodes
+    save = checkpoints.EpisodeCheckpointCallback._on_episodes
 
     def crash_after_first_checkpoint(self):
         save(self)
         raise KeyboardInterrupt  # the process dies right after writing the checkpoint
 
-    monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "_on_episodes", crash_after_first_checkpoint)
+    monkeypatch.setattr(checkpoints.EpisodeCheckpointCallback, "_on_episodes", crash_after_first_checkpoint)
     argv = train_argv(out, episodes=24)
     capsys.readouterr()
     assert main(argv) == 130
@@ -165,7 +165,7 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path: Path, monkeypa
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"checkpoint at {checkpoint['episodes']} episodes saved in {out / 'checkpoint'}" in err
     assert err.rstrip().endswith(f"resume with: {shlex.join(['sb3-ctd', *argv])}")
-    monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "_on_episodes", save)
+    monkeypatch.setattr(checkpoints.EpisodeCheckpointCallback, "_on_episodes", save)
 
     capsys.readouterr()
     assert main(argv) == 0

@@ -22,8 +22,8 @@ from stable_baselines3 import PPO
 from sb3_ctd import IQL, training
 from sb3_ctd import cli as cli_module
 from sb3_ctd.cli import main
-from sb3_ctd.common import callbacks
-from sb3_ctd.common.callbacks import file_digests
+from sb3_ctd.common import callbacks, checkpoints
+from sb3_ctd.common.checkpoints import file_digests
 from sb3_ctd.registry.loader import load_model
 from sb3_ctd.settings import SettingsError, TrainSettings
 
@@ -70,7 +70,7 @@ def test_files_beside_a_runs_own_are_never_deleted(tmp_path: Path, monkeypatch, 
     def killed_at_the_first_evaluation(self):
         raise Killed  # before the first checkpoint (every 4 episodes: the evaluation comes at 6)
 
-    monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "_on_episodes", lambda self: True)
+    monkeypatch.setattr(checkpoints.EpisodeCheckpointCallback, "_on_episodes", lambda self: True)
     monkeypatch.setattr(callbacks.CTDEvalCallback, "_on_episodes", killed_at_the_first_evaluation)
     with pytest.raises(Killed):
         main(argv(out))
@@ -96,7 +96,7 @@ def test_a_run_stopped_before_its_first_checkpoint_is_not_taken_over_by_another(
     def killed_at_the_first_checkpoint(self):
         raise Killed
 
-    monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "save", killed_at_the_first_checkpoint)
+    monkeypatch.setattr(checkpoints.EpisodeCheckpointCallback, "save", killed_at_the_first_checkpoint)
     with pytest.raises(Killed):
         main(argv(out))
     config = (out / "config.json").read_bytes()
@@ -196,7 +196,7 @@ def test_training_stops_at_the_step_its_last_episode_ends_and_a_resume_keeps_to_
     assert f"{done} episodes" in capsys.readouterr().out
 
     counts.clear()
-    save = callbacks.EpisodeCheckpointCallback._on_episodes
+    save = checkpoints.EpisodeCheckpointCallback._on_episodes
 
     def interrupted_after_the_first_checkpoint(self):
         save(self)
@@ -204,10 +204,10 @@ def test_training_stops_at_the_step_its_last_episode_ends_and_a_resume_keeps_to_
 
     resumed = tmp_path / "resumed"
     monkeypatch.setattr(
-        callbacks.EpisodeCheckpointCallback, "_on_episodes", interrupted_after_the_first_checkpoint
+        checkpoints.EpisodeCheckpointCallback, "_on_episodes", interrupted_after_the_first_checkpoint
     )
     assert main(argv(resumed, episodes=23)) == 130
-    monkeypatch.setattr(callbacks.EpisodeCheckpointCallback, "_on_episodes", save)
+    monkeypatch.setattr(checkpoints.EpisodeCheckpointCallback, "_on_episodes", save)
     assert main(argv(resumed, episodes=23)) == 0
     assert counts[-2] < 23 <= counts[-1] == state(resumed)["episodes"] <= 24  # the total, not the rest again
 

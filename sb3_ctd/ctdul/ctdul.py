@@ -75,8 +75,7 @@ class CTDUL(CTDL):
     The constructor takes CTDUL's own parameters and those of its bases that it uses (documented
     below, after CTDUL's own); the rest of the base learners' are fixed: the paper's OBL
     temperature (0.1) and entropy factor (0), one learning rate throughout, DIAL's noise and
-    message scale. DIAL's replay has the main replay's capacity
-    (``buffer_size``) and batch size (``batch_size``).
+    message scale; DIAL's replay has the main replay's ``buffer_size`` and ``batch_size``.
 
     :param learning_rate: Adam's learning rate in both stages (the paper's 1e-4).
     :param exploration_initial_eps: epsilon at the switch.
@@ -86,7 +85,7 @@ class CTDUL(CTDL):
         its epsilon is on): an exploratory action is held for ``n ~ Zeta(exploration_repeat)``
         steps (None: one step), so that a receiver that has learned to wait after a token also
         walks the several cells to the exit the token means.
-    :param beta: MI reward factor during discovery (the paper: 2.0).
+    :param beta: MI reward factor during discovery (the paper: 2.0); with ``kappa``, 0: no MI at all.
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
     :param switch: ``"auto"`` or ``"fixed"``.

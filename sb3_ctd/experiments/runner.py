@@ -48,6 +48,7 @@ from sb3_ctd.settings import (
     setting_names,
 )
 from sb3_ctd.training import check_buildable, interrupt_on_signals, train_run
+from sb3_ctd.version import __version__
 
 #: Seconds between two status lines of a running experiment.
 STATUS_EVERY = 60.0
@@ -357,8 +358,6 @@ def experiment_record(
 ) -> dict[str, Any]:
     """What every result file records: the command (``command``: the subcommand), whether it was
     a ``--quick`` smoke run, the seeds, the package version and the wall time."""
-    from sb3_ctd import __version__
-
     words = argv if argv is not None else sys.argv[1:]
     return {
         "command": " ".join(["sb3-ctd", "experiment", command.replace("_", "-"), *words]),
@@ -373,9 +372,7 @@ def experiment_record(
 def trial_time(jobs: Sequence[TrainJob]) -> dict[str, float]:
     """The experiment's trials: how many, their training episodes and their training wall time
     summed (each run's own ``state.json``, whichever command trained it)."""
-    states = [
-        json.loads((job.out / "state.json").read_text()) for job in jobs if (job.out / "state.json").exists()
-    ]
+    states = [json.loads(p.read_text()) for p in (job.out / "state.json" for job in jobs) if p.exists()]
     return {
         "trials": len(jobs),
         "episodes": sum(state["episodes"] for state in states),

@@ -107,7 +107,7 @@ def test_save_and_load_keep_both_replays(tmp_path):
 
 
 def test_a_checkpoint_of_a_dial_model_holds_both_replays(tmp_path):
-    from sb3_ctd.common.callbacks import EpisodeCheckpointCallback
+    from sb3_ctd.common.checkpoints import EpisodeCheckpointCallback
 
     model = filled_dial()
     callback = EpisodeCheckpointCallback(tmp_path / "checkpoint", 10)
