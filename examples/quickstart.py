@@ -5,7 +5,7 @@
 1. Trains CTDUL from scratch (``OUT/ctdul/``: the model, its evaluations, TensorBoard logs) and
    draws its learning curve, ``OUT/ctdul_curve.png``: CTDL until the sender hints from its booth
    while the receiver waits on its own (discovery), then IQL + DIAL until they agree on what the
-   hints mean (utilization). With the defaults, seed 0 solves the maze from episode 7 200;
+   hints mean (utilization). With the defaults, seed 0 solves the maze from episode 6 100;
    running the command again resumes the run, a larger ``--episodes`` continues it.
 2. Evaluates the trained policy greedily (the token -> exit table over 100 episodes) and replays
    one episode per goal, printed as text and saved as ``OUT/ctdul_episode_up.png`` /
