@@ -5,7 +5,7 @@ episodes (the ``ctu`` experiment's budget): every 100 episodes the greedy policy
 evaluation episodes, and training stops at the first evaluation whose mean task return reaches 0.95.
 A receiver that cannot read the goal earns 0.25 at best (random guessing between the exits); 0.95
 needs the hint delivered and the exit it names taken in nearly every episode. With this version's
-defaults, ``sb3-ctd experiment ctu`` had seed 0 solved from 5 600 episodes (``docs/algorithms/ctdul.md``).
+defaults, ``sb3-ctd experiment ctu`` had seed 0 solved from 6 100 episodes (``docs/algorithms/ctdul.md``).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import pytest
 from stable_baselines3.common.callbacks import CallbackList, StopTrainingOnMaxEpisodes
 
 from sb3_ctd import CTDUL, CTDEvalCallback, evaluate
+from sb3_ctd.common import callbacks
 from sb3_ctd.registry import make_env
 
 SEED = 0
@@ -59,6 +60,7 @@ def test_ctdul_with_its_defaults_solves_spbmaze_within_12000_episodes(tmp_path):
             print(f"  {row['episodes']:>6}", *(f"{float(row[k]):6.2f}" for k in keys))
     assert solved.solved_at is not None and solved.solved_at <= BUDGET, "not solved within the budget"
     assert model.stage == "utilization"  # the switch came first: the protocol is DIAL's
-    # the same greedy policy on goals it was not stopped on (printed: the criterion is the one above)
+    # the same greedy policy on goals it was not stopped on: a protocol, not a lucky evaluation
     other = evaluate(model, eval_env, EVAL_EPISODES, seed=2000 + SEED)["mean_return"]
     print(f"  on other goals: {other:.2f}")
+    assert other >= callbacks.SOLVED, f"the held-out greedy return is {other:.2f}"  # the experiments' 0.9
