@@ -110,11 +110,12 @@ LEARNER_PACKAGES = ("iql", "obl", "ctdl", "dial", "ctdul", "qmix", "maa2c", "si"
 
 def _is_learner_module(name: str) -> bool:
     """The algorithm folders and the machinery they share in ``common/`` (evaluation and the
-    callbacks compute the maze's metrics: they are not learner code)."""
+    callbacks, the checkpoint callback among them, compute the maze's metrics or run training:
+    they are not learner code)."""
     parts = name.split(".")
     if len(parts) < 2:
         return False
-    shared = parts[1] == "common" and not ({"evaluation", "callbacks"} & set(parts))
+    shared = parts[1] == "common" and not ({"evaluation", "callbacks", "checkpoints"} & set(parts))
     return parts[1] in LEARNER_PACKAGES or shared
 
 
