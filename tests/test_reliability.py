@@ -489,3 +489,23 @@ def test_a_torn_last_row_of_eval_csv_does_not_survive_a_resume(tmp_path: Path):
     header, *rows = [line.split(",") for line in (out / "eval.csv").read_text().splitlines()]
     assert len(rows) == 3 and all(len(row) == len(header) and "" not in row[:3] for row in rows)
     assert [int(row[0]) for row in rows] == sorted({int(row[0]) for row in rows}) and rows[0][0] == "6"
+
+
+def test_ctrl_c_while_the_package_loads_exits_130_without_a_traceback(monkeypatch, capsys):
+    """The console script imports the command line inside its ``try``: an interrupt while Python
+    loads torch and the learners is one line too."""
+    import sys
+
+    import sb3_ctd_cli
+
+    class Interrupted:
+        def find_spec(self, name, path=None, target=None):
+            if name == "sb3_ctd.cli":
+                raise KeyboardInterrupt
+            return None
+
+    monkeypatch.delitem(sys.modules, "sb3_ctd.cli")
+    monkeypatch.setattr(sys, "meta_path", [Interrupted(), *sys.meta_path])
+    assert sb3_ctd_cli.main() == 130
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("sb3-ctd: interrupted") and "Traceback" not in err
