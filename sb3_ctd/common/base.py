@@ -198,9 +198,8 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self.n_threads = n_threads
         self.env_identity: Any = None
         self._algorithm = type(self).__name__  # saved with the model: load() checks it
-        if _init_setup_model:  # a loaded model keeps the version that saved it until set up
+        if _init_setup_model:  # (a loaded model keeps the version that saved it until set up)
             self.sb3_ctd_version = __version__
-        if _init_setup_model:
             self._setup_model()
 
     # ------------------------------------------------------------------ set-up
