@@ -89,6 +89,11 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
             extras.update(mi=self.channel.mi.mi(states), mi_table=self.channel.mi.token_tables(states))
         return extras
 
+    def _states_mi(self, states: Any) -> np.ndarray:
+        """The MI reward of a batch of the env's states (OBL's fictitious states), from the MI source."""
+        assert self.channel.mi is not None  # required
+        return self.channel.mi.mi(states)
+
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
         rewards = super()._rewards(batch, agent_index)
         return rewards + self.beta * batch.extras["mi"] if self.beta else rewards

@@ -144,10 +144,14 @@ class OBL(RecurrentQAlgorithm):
             extras[f"fict_rewards/{learner}"] = np.stack([first_rewards, second_rewards], axis=1)
             extras[f"fict_dones/{learner}"] = np.stack([first_ends, second_ends], axis=1)
             if self._stores_fictitious_mi:
-                mi = self.channel.mi
-                assert mi is not None  # required by the MI-shaping learners
-                extras[f"fict_mi/{learner}"] = np.stack([mi.mi(fict[k]), mi.mi(first_states)], axis=1)
+                extras[f"fict_mi/{learner}"] = np.stack(
+                    [self._states_mi(fict[k]), self._states_mi(first_states)], axis=1
+                )
         return extras
+
+    def _states_mi(self, states: Any) -> np.ndarray:
+        """The MI reward of a batch of the env's states, ``(n,)`` bits (the MI-shaping learners')."""
+        raise NotImplementedError
 
     def _agent_step(
         self, k: int, obs: np.ndarray, state: tuple[th.Tensor, th.Tensor]
