@@ -2,6 +2,7 @@
 cross-play between seeds and adaptation to a changed maze (``sb3-ctd analyze``)."""
 
 from sb3_ctd.analysis.adaptation import Adaptation, adaptation, episodes_to_threshold
+from sb3_ctd.analysis.belief_error import belief_error
 from sb3_ctd.analysis.protocol import (
     PairedPolicy,
     causal_influence,
@@ -17,6 +18,7 @@ __all__ = [
     "PairedPolicy",
     "adaptation",
     "analyze",
+    "belief_error",
     "causal_influence",
     "cross_play",
     "episodes_to_threshold",

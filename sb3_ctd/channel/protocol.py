@@ -13,7 +13,8 @@ Beyond the channel's shape, an env may offer capabilities, each optional:
 
 - ``mi`` (:class:`MISource`): the exact ``p(token | sender action)`` and MI of a batch of states;
 - ``belief`` (:class:`ExactBelief`): an exact belief sampler with a simulator of batches of
-  states, for OBL's fictitious steps;
+  states, for OBL's fictitious steps, and the partner's private part of a state as an index, for
+  a learned belief;
 - ``global_state`` (:class:`GlobalState`): a global state vector, for centralised learners;
 - ``listener_key`` (:class:`ListenerKey`): a key of the receiver's observation (its position),
   for count-based bonuses.
@@ -65,7 +66,13 @@ class BeliefTracker(Protocol):
 
 
 class ExactBelief(Protocol):
-    """An exact belief sampler and the simulator its samples are stepped with."""
+    """An exact belief sampler and the simulator its samples are stepped with.
+
+    A learned belief (OBL's ``belief="learned"``) uses the simulator and three more members: the
+    *partner's private part* of a state from agent k's point of view (what k never observes, the
+    part its belief is over) as one index, read off a state and written into one, so that a value
+    the learned model predicts becomes a state the env can step.
+    """
 
     def tracker(self, n_envs: int) -> BeliefTracker:
         """A fresh tracker for ``n_envs`` envs."""
@@ -79,6 +86,23 @@ class ExactBelief(Protocol):
         self, states: Any, sender_actions: np.ndarray, receiver_actions: np.ndarray, rng: np.random.Generator
     ) -> tuple[Any, np.ndarray, np.ndarray]:
         """Step each state with the joint action: ``(next states, rewards (n,), episode ends (n,))``."""
+        ...
+
+    def n_private(self, agent_index: int) -> int:
+        """How many values the partner's private part of a state takes from agent
+        ``agent_index``'s point of view."""
+        ...
+
+    def private(self, states: Any, agent_index: int) -> np.ndarray:
+        """The partner's private part of each state from agent ``agent_index``'s point of view,
+        ``(n,)`` int64 in ``[0, n_private(agent_index))``."""
+        ...
+
+    def with_private(self, states: Any, agent_index: int, values: np.ndarray) -> Any:
+        """The batch with the partner's private part of each state replaced by ``values`` ``(n,)``
+        and everything agent ``agent_index`` knows kept real: ``with_private(states, k,
+        private(states, k))`` is ``states``. Every value in range gives a state the simulator can
+        step (a value that is no state of a row's env is mapped to one, as the env documents)."""
         ...
 
 

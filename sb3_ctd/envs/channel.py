@@ -24,6 +24,7 @@ from sb3_ctd.maze.belief import (
     receiver_belief_init,
     receiver_belief_step,
 )
+from sb3_ctd.maze.config import CORRIDOR
 from sb3_ctd.maze.core import ACTION_TOKEN, GOAL_NAMES, HINT_ACTIONS, N_ACTIONS, TOKEN_VALUES, Maze, MazeState
 from sb3_ctd.maze.mi import mi_rewards
 
@@ -131,7 +132,22 @@ class PBMazeBeliefTracker:
 
 @dataclass(frozen=True)
 class PBMazeBelief:
-    """The exact pi_0 belief of PBMaze and its simulator (:meth:`Maze.step`)."""
+    """The exact pi_0 belief of PBMaze and its simulator (:meth:`Maze.step`).
+
+    The partner's private part (:meth:`private`), as :mod:`sb3_ctd.maze.belief` splits a state:
+    for the receiver (1) as learner the sender's cell and the goal, ``sender * 2 + goal``
+    (``n_sender_cells * 2`` values); for the sender (0) as learner the receiver's cell and its
+    current token, ``receiver * 3 + token + 1`` (``n_receiver_cells * 3`` values). The rest of a
+    state (the learner's own cell, the goal or the token it holds, ``t``) is what
+    :meth:`with_private` keeps real, as ``fictitious_states_for_receiver`` / ``_sender`` do.
+
+    The indices run over every cell of a room, walls included: a learned belief trained on the
+    env's own states learns to give walls no mass, but a draw may still name one (an untrained
+    model; with ``reinit_decoys`` a decoy cell of another layout, which the receiver cannot tell
+    apart). :meth:`with_private` puts a cell that is no state of its row's layout (a wall of that
+    row's decoy layout, an exit of the receiver's room) on the corridor cell of its column, so
+    that every state it returns is one the simulator steps.
+    """
 
     maze: Maze
 
@@ -162,6 +178,41 @@ class PBMazeBelief:
         rewards = states.values(lambda m, s, _: results[id(m)].reward)
         ends = states.values(lambda m, s, _: results[id(m)].terminated | results[id(m)].truncated)
         return next_states, rewards, ends
+
+    def n_private(self, agent_index: int) -> int:
+        if agent_index == 0:
+            return self.maze.n_receiver_cells * len(TOKEN_VALUES)
+        return self.maze.n_sender_cells * len(GOAL_NAMES)
+
+    def private(self, states: PBMazeStates, agent_index: int) -> np.ndarray:
+        s = states.state
+        if agent_index == 0:
+            return (s.receiver.astype(np.int64) * 3 + s.token.astype(np.int64) + 1).astype(np.int64)
+        return s.sender.astype(np.int64) * 2 + s.goal.astype(np.int64)
+
+    def with_private(self, states: PBMazeStates, agent_index: int, values: np.ndarray) -> PBMazeStates:
+        values = np.asarray(values)
+        n, limit = len(states.state.t), self.n_private(agent_index)
+        if values.shape != (n,) or (n and (values.min() < 0 or values.max() >= limit)):
+            raise ValueError(f"with_private: values must be ({n},) in [0, {limit}), got {values!r}")
+        values = values.astype(np.int64)
+
+        def replace(maze: Maze, s: MazeState, rows: np.ndarray) -> MazeState:
+            v = values[rows]
+            if agent_index == 0:
+                cols = maze.config.receiver_length + 1
+                cell = _on_floor(v // 3, maze.receiver_floor.ravel() & ~maze.is_exit, cols)
+                token = (v % 3 - 1).astype(s.token.dtype)
+                return s._replace(receiver=cell.astype(s.receiver.dtype), token=token)
+            cell = _on_floor(v // 2, maze.sender_floor.ravel(), maze.config.sender_length)
+            return s._replace(sender=cell.astype(s.sender.dtype), goal=(v % 2).astype(s.goal.dtype))
+
+        return states.map(replace)
+
+
+def _on_floor(cells: np.ndarray, floor: np.ndarray, cols: int) -> np.ndarray:
+    """Each cell, or the corridor cell of its column where it is not on ``floor`` (flat, bool)."""
+    return np.where(floor[cells], cells, CORRIDOR * cols + cells % cols)
 
 
 @dataclass(frozen=True)

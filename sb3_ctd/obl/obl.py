@@ -1,7 +1,9 @@
-"""OBL: off-belief learning with the env's exact pi_0 belief (the channel protocol's ``belief``)."""
+"""OBL: off-belief learning with the env's exact pi_0 belief (the channel protocol's ``belief``),
+or a learned one (:mod:`sb3_ctd.obl.learned_belief`)."""
 
 from __future__ import annotations
 
+from collections import deque
 from typing import Any, cast
 
 import numpy as np
@@ -13,6 +15,16 @@ from sb3_ctd.common.buffers import EpisodeBatch, FieldSpec
 from sb3_ctd.common.cnet import CNet
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.rollout import StepContext
+from sb3_ctd.obl.learned_belief import (
+    BeliefReplay,
+    BeliefSettings,
+    LearnedBelief,
+    LearnedBeliefTracker,
+    simulate_pi0,
+)
+
+#: OBL's beliefs: the env's exact one, or one learned from simulated pi_0 games.
+BELIEFS = ("exact", "learned")
 
 
 class OBL(RecurrentQAlgorithm):
@@ -43,12 +55,42 @@ class OBL(RecurrentQAlgorithm):
     actions in fictitious steps stay pure pi_1: epsilon changes which histories are visited, never
     what the targets assume of the partner.
 
+    With ``belief="learned"`` the draws come from a learned model of the same pi_0 belief (Hu et
+    al. 2021; :mod:`sb3_ctd.obl.learned_belief`): per agent an LSTM over its observations and own
+    previous actions, trained by cross-entropy on games simulated from real episode starts with the
+    agent playing pi_1 and the partner pi_0. The env's ``belief`` capability is still needed: its
+    simulator steps the sampled states, and its ``private`` / ``with_private`` turn the model's
+    draws into states. The model and its optimizer are saved with the model (``belief_model``,
+    ``belief_model.optimizer``) and resume exactly; the simulated games and the kept episode starts
+    are not saved (a loaded model simulates new ones before its next belief update), nor is the
+    per-env LSTM state along the real episodes (every ``learn`` starts fresh episodes).
+
     :param temperature: Boltzmann temperature of pi_1 (the paper: 0.1).
+    :param belief: ``"exact"`` (the env's exact pi_0 belief) or ``"learned"``.
+    :param belief_kwargs: the learned belief's settings (:class:`~sb3_ctd.obl.learned_belief.BeliefSettings`:
+        ``hidden_size`` 64, ``learning_rate`` 1e-3, ``train_freq`` 2, ``n_simulated`` 32,
+        ``gradient_steps`` 1, ``batch_size`` 32, ``buffer_size`` 2000); only with ``belief="learned"``.
     """
 
-    def __init__(self, policy, env, temperature: float = 0.1, **kwargs: Any):
+    def __init__(
+        self,
+        policy,
+        env,
+        temperature: float = 0.1,
+        belief: str = "exact",
+        belief_kwargs: dict[str, Any] | None = None,
+        **kwargs: Any,
+    ):
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError("OBL's targets are its fictitious two-step returns: n_steps must be 1")
+        if belief not in BELIEFS:
+            raise ValueError(f"belief must be one of {BELIEFS}, got {belief!r}")
+        if belief_kwargs and belief != "learned":
+            raise ValueError("belief_kwargs are the learned belief's settings: pass belief='learned'")
+        BeliefSettings.of(belief_kwargs)  # refused before anything is built
+        self.belief = belief
+        self.belief_kwargs = dict(belief_kwargs or {})
+        self._belief_episodes = 0  # finished real episodes since the last belief update
         super().__init__(policy, env, temperature=temperature, **kwargs)
 
     required_capabilities = ("belief",)
@@ -56,9 +98,40 @@ class OBL(RecurrentQAlgorithm):
     def _setup_model(self) -> None:
         super()._setup_model()
         self._belief: BeliefTracker | None = None
+        self.belief_model: LearnedBelief | None = None
+        if self.belief == "learned":
+            self._setup_learned_belief()
+
+    def _setup_learned_belief(self) -> None:
+        """The learned belief's model, optimizer, store of simulated games and of episode starts."""
+        settings = self.belief_settings
+        if self.channel.belief is not None:  # else a model loaded without an env: the saved sizes
+            self.belief_sizes = tuple(self.channel.belief.n_private(k) for k in range(len(AGENTS)))
+        obs_dims = cast(
+            tuple[int, int],
+            tuple(int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS),
+        )
+        sizes = cast(tuple[int, int], tuple(self.belief_sizes))
+        model = LearnedBelief(obs_dims, self.channel.n_actions, sizes, settings.hidden_size).to(self.device)
+        model.optimizer = th.optim.Adam(model.parameters(), lr=settings.learning_rate)
+        self.belief_model = model
+        self._belief_replay = BeliefReplay(settings.buffer_size, self.channel.episode_limit, obs_dims)
+        self._belief_starts: deque[Any] = deque(maxlen=settings.buffer_size)
+
+    @property
+    def belief_settings(self) -> BeliefSettings:
+        """The learned belief's settings (``belief_kwargs`` over the defaults)."""
+        return BeliefSettings.of(self.belief_kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_belief"]
+        # the simulated games and the episode starts are not saved: new ones come before an update
+        names = ["_belief", "belief_model", "_belief_replay", "_belief_starts"]
+        return [*super()._excluded_save_params(), *names]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        names, variables = super()._get_torch_save_params()
+        learned = self.belief == "learned"
+        return ([*names, "belief_model", "belief_model.optimizer"] if learned else names), variables
 
     @property
     def _stores_fictitious_mi(self) -> bool:
@@ -91,9 +164,14 @@ class OBL(RecurrentQAlgorithm):
         assert self.env is not None and self.channel.belief is not None  # required
         n_envs = self.env.num_envs
         if self._belief is None or getattr(self, "_belief_envs", None) != n_envs:
-            self._belief = self.channel.belief.tracker(n_envs)
+            self._belief = self._tracker(n_envs)
             self._belief_envs = n_envs
         real = self._env_states()
+        if isinstance(self._belief, LearnedBeliefTracker):
+            assert self._collector is not None  # made by the rollout step
+            starts = self._collector.t == 0
+            self._belief.start(starts)
+            self._keep_episode_starts(starts)
         extras.update(self._fictitious_steps(real, context))
         self._belief.advance(real, context.actions)
         return extras
@@ -164,6 +242,70 @@ class OBL(RecurrentQAlgorithm):
     def _sample(self, q_values: th.Tensor) -> np.ndarray:
         """One pi_1 action per row: Boltzmann over Q at the policy's temperature."""
         return sample_categorical(self.policy.probabilities(q_values).cpu().numpy(), self._rng)
+
+    # ------------------------------------------------------------------ the learned belief
+    def _tracker(self, n_envs: int) -> BeliefTracker:
+        """The belief along the real episodes of ``n_envs`` envs: the env's exact one or the learned one."""
+        belief = self.channel.belief
+        assert belief is not None  # required
+        if self.belief_model is None:
+            return belief.tracker(n_envs)
+        return LearnedBeliefTracker(self.belief_model, belief, n_envs)
+
+    def _keep_episode_starts(self, starts: np.ndarray) -> None:
+        """Keep the simulator state of the envs whose episode starts now (where pi_0 games begin)."""
+        assert self.env is not None
+        indices = np.flatnonzero(starts).tolist()
+        if indices:
+            self._belief_starts.extend(self.env.get_attr("simulator_state", indices=indices))
+
+    def _on_episodes_finished(self, n_finished: int) -> None:
+        """The replay ratio's updates, then, with a learned belief, its own every ``train_freq``
+        finished episodes (while the targets are OBL's)."""
+        super()._on_episodes_finished(n_finished)
+        if self.belief_model is None or not self._fictitious_targets or not self._belief_starts:
+            return
+        self._belief_episodes += n_finished
+        rounds, self._belief_episodes = divmod(self._belief_episodes, self.belief_settings.train_freq)
+        for _ in range(rounds):
+            self._train_belief()
+
+    def _train_belief(self) -> None:
+        """Simulate pi_0 games from kept episode starts (each agent playing its pi_1 against a
+        uniform partner), store them, and take the belief's cross-entropy updates."""
+        model, belief, stack = self.belief_model, self.channel.belief, self.channel.stack
+        assert model is not None and belief is not None and stack is not None  # learned, required
+        settings = self.belief_settings
+        picked = self._rng.integers(0, len(self._belief_starts), size=settings.n_simulated)
+        starts = stack([self._belief_starts[i] for i in picked])
+        for k in range(len(AGENTS)):
+            partner_actions, horizon = self.channel.n_actions[1 - k], self.channel.episode_limit
+            game = simulate_pi0(belief, starts, k, self._pi_1(k), partner_actions, horizon, self._rng)
+            self._belief_replay.add(k, *game)
+        losses = []
+        for _ in range(settings.gradient_steps):
+            loss = sum(
+                model.loss(k, *self._belief_replay.sample(k, settings.batch_size, self._rng, self.device))
+                for k in range(len(AGENTS))
+            )
+            assert isinstance(loss, th.Tensor)
+            model.optimizer.zero_grad()
+            loss.backward()
+            model.optimizer.step()
+            losses.append(loss.item())
+        self.logger.record("train/belief_loss", float(np.mean(losses)))
+
+    def _pi_1(self, k: int):
+        """Agent k's pi_1 for simulated games: Boltzmann over its online Q along the game."""
+
+        def act(obs: np.ndarray, state: tuple[th.Tensor, th.Tensor] | None) -> tuple[np.ndarray, Any]:
+            if state is None:
+                zeros = th.zeros(len(obs), self.policy.lstm_hidden_size, device=self.device)
+                state = (zeros, zeros.clone())
+            q_values, state = self._agent_step(k, obs, state)
+            return self._sample(q_values), state
+
+        return act
 
     # ------------------------------------------------------------------ training: fictitious targets
     def _target_outputs(self, batch: EpisodeBatch, agent_index: int) -> th.Tensor:
