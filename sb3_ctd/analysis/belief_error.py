@@ -115,10 +115,9 @@ def _agent_history(maze: Maze, episode: list[tuple[Any, np.ndarray]], k: int) ->
 
 
 def _pad(values: np.ndarray, length: int) -> np.ndarray:
+    """``values (L, ...)`` followed by zeros up to ``length`` steps (masked)."""
     out = np.zeros((length, *values.shape[1:]), dtype=values.dtype)
     out[: len(values)] = values
-    if len(values):  # padded steps repeat the last (masked) so that every row is a distribution
-        out[len(values) :] = values[-1]
     return out
 
 
