@@ -333,6 +333,11 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         obs = batch.observations[agent] if observations is None else observations
         return batch_first(self.policy.q_net[agent](obs.transpose(0, 1), steps=observed_steps(batch).t()))
 
+    def _prepare_batch(self, batch: EpisodeBatch) -> EpisodeBatch:
+        """A sampled batch as the update's losses read it (a learned MI source trains on it and
+        refreshes its values); here as sampled."""
+        return batch
+
     def _losses(self, batch: EpisodeBatch, online: dict[str, CNetOutput]) -> dict[str, th.Tensor]:
         """The named losses of one update, summed before the backward pass; ``online`` holds every
         agent's online unroll of ``batch`` (batch-first)."""
@@ -346,7 +351,7 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         logs: dict[str, list[float]] = defaultdict(list)
         parameters = self.policy.trainable_parameters()
         for _ in range(gradient_steps):
-            batch = self._episode_buffer.sample(batch_size, self._rng)
+            batch = self._prepare_batch(self._episode_buffer.sample(batch_size, self._rng))
             online = {agent: self._unroll(batch, agent) for agent in AGENTS}
             losses = self._losses(batch, online)
             loss = th.stack(list(losses.values())).sum()

@@ -9,7 +9,7 @@ whatever the other base computes.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -22,6 +22,16 @@ from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.rollout import StepContext
 from sb3_ctd.common.targets import masked_mean, n_step_returns
 from sb3_ctd.common.validation import check_non_negative
+from sb3_ctd.ctdl.learned_mi import (
+    TokenModel,
+    joint_observations,
+    learned_tables_and_mi,
+    learned_tables_and_mi_numpy,
+    token_model_loss,
+)
+
+#: Where the MI terms' values come from: the env's exact MI source, or a learned model of the channel.
+MI_SOURCES = ("exact", "learned")
 
 
 class MIShapingAlgorithm(RecurrentQAlgorithm):
@@ -29,9 +39,15 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
     MI loss ``-kappa * I(A^1; O^2; pi_theta)`` (the sender's policy, softmax of Q over the
     temperature, differentiated through Q) with an optional entropy bonus ``alpha`` on the sender.
 
-    The exact MI of each state acted in and its ``p(token | sender action)`` table come from the
-    env's MI source (the channel protocol's ``mi`` capability) and are stored with each step. With
-    ``beta = kappa = 0`` the learner uses no MI at all, and needs no MI source.
+    With ``mi="exact"`` the MI of each state acted in and its ``p(token | sender action)`` table come from
+    the env's MI source (the channel protocol's ``mi`` capability) and are stored with each step. With
+    ``mi="learned"`` they come from a :class:`~sb3_ctd.ctdl.learned_mi.TokenModel` trained on the replay
+    (both agents' observations and the sender's action -> the token heard next;
+    :attr:`mi_model_gradient_steps` updates per update of the agents, its own Adam): stored at rollout
+    time from the model of that time (what CTDUL's rollout-time rules read), and recomputed from the
+    current model for every sampled batch, so that the rewards and the MI loss of an update use the latest
+    estimate; OBL's fictitious states get theirs at rollout time. The model and its optimizer are saved
+    with the learner. With ``beta = kappa = 0`` the learner uses no MI at all, and needs no MI source.
 
     With ``policy_kwargs={"mi_value_head": True}`` each agent's MI value head is trained on the
     MI reward alone, towards its discounted sum to the episode's end (Monte-Carlo: the episodes
@@ -41,13 +57,34 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
     :param beta: weight of the MI reward.
     :param kappa: weight of the MI loss.
     :param alpha: weight of the entropy bonus on the sender's policy.
+    :param mi: the MI source: ``"exact"`` (the env's) or ``"learned"`` (a model of the channel
+        trained from the replay, for envs without one).
     """
 
     trains_mi_value_head = True
+    #: the learned MI model's Adam learning rate, hidden width, and its updates per update of the
+    #: agents, each on this many episodes of the replay (tokens are rare before discovery: the
+    #: model needs many more samples than the agents' one batch)
+    mi_model_learning_rate: float = 1e-3
+    mi_model_hidden_dim: int = 64
+    mi_model_gradient_steps: int = 4
+    mi_model_batch_size: int = 128
 
-    def __init__(self, policy, env, beta: float = 2.0, kappa: float = 1.0, alpha: float = 0.0, **kwargs: Any):
+    def __init__(
+        self,
+        policy,
+        env,
+        beta: float = 2.0,
+        kappa: float = 1.0,
+        alpha: float = 0.0,
+        mi: str = "exact",
+        **kwargs: Any,
+    ):
         check_non_negative(beta=beta, kappa=kappa, alpha=alpha)
+        if mi not in MI_SOURCES:
+            raise ValueError(f"mi must be one of {MI_SOURCES}, got {mi!r}")
         self.beta, self.kappa, self.alpha = float(beta), float(kappa), float(alpha)
+        self.mi = mi
         super().__init__(policy, env, **kwargs)
 
     @property
@@ -55,8 +92,36 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
         """Whether any MI term is on (``beta`` or ``kappa`` above 0)."""
         return self.beta > 0 or self.kappa > 0
 
+    @property
+    def learns_mi(self) -> bool:
+        """Whether the MI terms read a learned model of the channel (``mi="learned"``)."""
+        return self.uses_mi and self.mi == "learned"
+
     def _required_capabilities(self) -> tuple[str, ...]:
-        return (*super()._required_capabilities(), *(("mi",) if self.uses_mi else ()))
+        needs_source = self.uses_mi and not self.learns_mi
+        return (*super()._required_capabilities(), *(("mi",) if needs_source else ()))
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        self.mi_model: TokenModel | None = None
+        if self.learns_mi:
+            dims = [int(np.prod(cast(tuple[int, ...], self.observation_space[a].shape))) for a in AGENTS]
+            n_tokens = len(self.channel.token_values)
+            model = TokenModel(sum(dims), self.channel.n_actions[0], n_tokens, self.mi_model_hidden_dim)
+            self.mi_model = model.to(self.device)
+            self.mi_model.optimizer = th.optim.Adam(model.parameters(), lr=self.mi_model_learning_rate)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        names, variables = super()._get_torch_save_params()
+        return ([*names, "mi_model", "mi_model.optimizer"] if self.learns_mi else names), variables
+
+    def observed_mi(self, observations: dict[str, np.ndarray], env: Any) -> np.ndarray:
+        """The MI reward of the states the envs of ``env`` are in, ``(n_envs,)`` bits: the learned
+        estimate from the agents' ``observations``, or the env's exact MI."""
+        if self.mi_model is not None:
+            return learned_tables_and_mi_numpy(self.mi_model, observations, self.device)[1]
+        assert self.channel.mi is not None  # required
+        return self.channel.mi.mi(self.channel.states(env))
 
     def _env_channel(self, env: Any = None) -> ChannelProtocol:
         """Refuses an env that already adds the MI reward: it would be counted twice."""
@@ -83,16 +148,42 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
 
     def _pre_step_extras(self, context: StepContext) -> dict[str, np.ndarray]:
         extras = super()._pre_step_extras(context)
-        if self.uses_mi:
+        if self.mi_model is not None:
+            tables, mi = learned_tables_and_mi_numpy(self.mi_model, context.observations, self.device)
+            extras.update(mi=mi, mi_table=tables)
+        elif self.uses_mi:
             assert self.channel.mi is not None  # required
             states = self._env_states()
             extras.update(mi=self.channel.mi.mi(states), mi_table=self.channel.mi.token_tables(states))
         return extras
 
     def _states_mi(self, states: Any) -> np.ndarray:
-        """The MI reward of a batch of the env's states (OBL's fictitious states), from the MI source."""
+        """The MI reward of a batch of the env's states (OBL's fictitious states): the learned
+        estimate from both agents' observations of them, or the env's exact MI."""
+        if self.mi_model is not None:
+            belief = self.channel.belief
+            assert belief is not None  # OBL's
+            observed = {agent: belief.observe(states, k) for k, agent in enumerate(AGENTS)}
+            return learned_tables_and_mi_numpy(self.mi_model, observed, self.device)[1]
         assert self.channel.mi is not None  # required
         return self.channel.mi.mi(states)
+
+    def _prepare_batch(self, batch: EpisodeBatch) -> EpisodeBatch:
+        """With a learned MI source: :attr:`mi_model_gradient_steps` updates of its model on
+        episodes of the replay, then the batch's MI rewards and tables recomputed from it."""
+        batch = super()._prepare_batch(batch)
+        model = self.mi_model
+        if model is None:
+            return batch
+        for _ in range(self.mi_model_gradient_steps):
+            sample = self._episode_buffer.sample(self.mi_model_batch_size, self._rng)
+            loss = token_model_loss(model, sample, self.channel)
+            model.optimizer.zero_grad()
+            loss.backward()
+            model.optimizer.step()
+            self.logger.record_mean("train/mi_model_loss", loss.item())
+        tables, mi = learned_tables_and_mi(model, joint_observations(batch.observations)[:, :-1])
+        return batch._replace(extras={**batch.extras, "mi": mi * batch.mask, "mi_table": tables})
 
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
         rewards = super()._rewards(batch, agent_index)

@@ -30,9 +30,7 @@ def _discovery_exploration(value: tuple[float, float, float] | None) -> tuple[fl
     if value is None:
         return None
     if not isinstance(value, (tuple, list)) or len(value) != 3:
-        raise ValueError(
-            f"discovery_exploration must be None or (initial_eps, final_eps, decay), got {value!r}"
-        )
+        raise ValueError(f"discovery_exploration must be None or (initial, final, decay), got {value!r}")
     initial, final, decay = (float(v) for v in value)
     check_probability(
         **{"discovery_exploration's initial_eps": initial, "discovery_exploration's final_eps": final}
@@ -46,21 +44,20 @@ class CTDUL(CTDL):
 
     Two stages, saved with the model (a resumed run goes on in its stage):
 
-    1. **Discovery**: CTDL (OBL's fictitious targets, the MI reward ``beta`` and the MI loss
-       ``kappa``, Boltzmann play at OBL's temperature 0.1). DIAL's replay already collects the
-       episodes in which high MI was observed (Algorithm 1).
+    1. **Discovery**: CTDL (OBL's fictitious targets, the MI reward ``beta`` and the MI loss ``kappa``,
+       Boltzmann play at OBL's temperature 0.1). DIAL's replay already collects the episodes in which high
+       MI was observed (Algorithm 1).
     2. **Utilization**: a utilization learner (``utilization``, a part of
-       :data:`~sb3_ctd.ctdul.utilization.UTILIZATIONS`; by default the paper's independent
-       Q-learning with DIAL's updates and discretised hints), so that a protocol can form, with
-       epsilon-greedy play; the reward is the task's plus
-       a one-shot MI bonus (:func:`one_shot_bonuses`): ``delivery_bonus`` on the first step of
-       an episode acted in a state of high MI, shrinking linearly with that step from the
+       :data:`~sb3_ctd.ctdul.utilization.UTILIZATIONS`; by default the paper's independent Q-learning with
+       DIAL's updates and discretised hints), so that a protocol can form, with epsilon-greedy play; the
+       reward is the task's plus a one-shot MI bonus (:func:`one_shot_bonuses`): ``delivery_bonus`` on the
+       first step of an episode acted in a state of high MI, shrinking linearly with that step from the
        earliest such step seen in training (:attr:`mi_origin`) to the episode limit.
 
-    The learner knows where the channel is only through the env's MI source (the channel
-    protocol's ``mi``) and what the agents observe: a state has *high MI* when its MI reward is at
-    least :attr:`high_mi` bits. With ``beta = kappa = 0`` (the no-MI ablation) every MI-derived
-    signal is off: the switch is fixed, DIAL's replay keeps the episodes in which the receiver
+    The learner knows where the channel is only through its MI source (the env's, the channel protocol's
+    ``mi``, or a learned one: ``mi="learned"``) and what the agents observe: a state has *high MI* when
+    its MI reward is at least :attr:`high_mi` bits. With ``beta = kappa = 0`` (the no-MI ablation) every
+    MI-derived signal is off: the switch is fixed, DIAL's replay keeps the episodes in which the receiver
     heard a token (DIAL's own rule) and there is no one-shot bonus.
 
     The paper leaves the switch, the reward after it and the exploration unstated; each is a
@@ -87,6 +84,7 @@ class CTDUL(CTDL):
         walks the several cells to the exit the token means.
     :param beta: MI reward factor during discovery (the paper: 2.0); with ``kappa``, 0: no MI at all.
     :param kappa: MI loss factor during discovery (the paper: 1.0).
+    :param mi: the MI source, ``"exact"`` (the env's) or ``"learned"`` (:class:`~sb3_ctd.ctdl.CTDL`).
     :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
     :param switch: ``"auto"`` or ``"fixed"``.
     :param switch_threshold: the fraction of greedy episodes reaching high MI that counts as
@@ -142,6 +140,7 @@ class CTDUL(CTDL):
         exploration_repeat: float | None = 2.0,
         beta: float = 2.0,
         kappa: float = 1.0,
+        mi: str = "exact",
         n_discovery_episodes: int = 5_000,
         switch: str = "auto",
         switch_threshold: float = 0.9,
@@ -167,11 +166,10 @@ class CTDUL(CTDL):
             raise ValueError(f"utilization must be one of {sorted(UTILIZATIONS)}, got {utilization!r}")
         if discovery_targets not in ("obl", "iql"):
             raise ValueError(f"discovery_targets must be 'obl' or 'iql', got {discovery_targets!r}")
-        counts = [
+        for name, value, minimum in (
             ("n_discovery_episodes", n_discovery_episodes, 0),
             ("switch_patience", switch_patience, 1),
-        ]
-        for name, value, minimum in counts:
+        ):
             if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
                 raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
         check_probability(switch_threshold=switch_threshold, iql_lambda=iql_lambda)
@@ -211,6 +209,7 @@ class CTDUL(CTDL):
             exploration_repeat=exploration_repeat,
             beta=beta,
             kappa=kappa,
+            mi=mi,
             n_threads=n_threads,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
@@ -295,8 +294,9 @@ class CTDUL(CTDL):
         assert self.env is not None
         if self._check_env is None:
             self._check_env = check_env_of(self.env)
+        checks = self.switch_check_episodes
         fraction = greedy_high_mi_fraction(
-            self, self._check_env, self.switch_check_episodes, self.high_mi, seed=self._episode_num
+            self, self._check_env, checks, self.high_mi, seed=self._episode_num
         )
         self.policy.set_training_mode(True)
         return fraction
@@ -321,9 +321,8 @@ class CTDUL(CTDL):
         """During discovery the discovery epsilon (0 by default: OBL's Boltzmann play only),
         decaying after the random warm-up; after the switch, epsilon decays from the switch's."""
         if self.stage == DISCOVERY:
-            if self.discovery_exploration is None:
-                return 0.0
-            return linear_epsilon(*self.discovery_exploration, self._steps_after_warm_up)
+            schedule = self.discovery_exploration
+            return 0.0 if schedule is None else linear_epsilon(*schedule, self._steps_after_warm_up)
         steps = self.num_timesteps - self._switch_timestep
         return linear_epsilon(
             self.exploration_initial_eps, self.exploration_final_eps, self.exploration_decay, steps

@@ -17,20 +17,18 @@ def check_env_of(env: VecEnv) -> DummyVecEnv:
 
 def greedy_high_mi_fraction(model: Any, env: VecEnv, n_episodes: int, threshold: float, seed: int) -> float:
     """The fraction of ``n_episodes`` greedy episodes of the one-env ``env`` in which the agents
-    act in a state whose MI reward (the env's MI source) is at least ``threshold`` bits: the
-    paper's discovery, a policy that reaches high MI.
+    act in a state whose MI reward (the learner's MI source: ``model.observed_mi``) is at least
+    ``threshold`` bits: the paper's discovery, a policy that reaches high MI.
 
-    :param model: a learner with a ``channel`` offering ``mi`` and SB3's recurrent ``predict``.
+    :param model: an MI-shaping learner (``observed_mi``) with SB3's recurrent ``predict``.
     """
-    channel = model.channel
-    assert channel.mi is not None, "the switch reads the env's MI source"
     env.seed(seed)
     obs = env.reset()
     state, starts = None, np.ones(1, dtype=bool)
     reached: list[bool] = []
     high = False
     while len(reached) < n_episodes:
-        high |= bool((channel.mi.mi(channel.states(env)) >= threshold).any())
+        high |= bool((model.observed_mi(obs, env) >= threshold).any())
         actions, state = model.predict(obs, state=state, episode_start=starts, deterministic=True)
         obs, _, starts, _ = env.step(actions)
         if starts[0]:

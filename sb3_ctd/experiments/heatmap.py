@@ -86,6 +86,7 @@ def plot_heatmaps(
     *,
     command: str | None = None,
     title: str | None = None,
+    maps: dict[str, np.ndarray] | None = None,
 ) -> Path:
     """Draw one heat-map panel per maze into ``path`` (PNG) and the arrays next to it (``.json``).
 
@@ -94,6 +95,8 @@ def plot_heatmaps(
 
     :param command: the command line to record in the JSON (the result files say how they were made).
     :param title: the figure's title (default: what it shows).
+    :param maps: the values to draw per panel (default: each maze's exact MI heat map,
+        :func:`~sb3_ctd.maze.mi.mi_heatmap`), e.g. a learned estimate beside the exact one.
     :return: the path of the PNG.
     """
     start = time.perf_counter()
@@ -101,7 +104,7 @@ def plot_heatmaps(
         raise ValueError("configs must name at least one maze")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    maps = {name: mi_heatmap(cfg) for name, cfg in configs.items()}
+    maps = {name: mi_heatmap(cfg) for name, cfg in configs.items()} if maps is None else maps
     vmax = max(float(np.nanmax(m)) for m in maps.values()) or 1.0
 
     widths = [cfg.sender_length for cfg in configs.values()]
