@@ -165,6 +165,13 @@ def _analyze(args: argparse.Namespace) -> int:
     )
     if "cross_play" in result:
         print(f"cross-play: same code in {result['cross_play']['shared_convention']:.0%} of pairs")
+    for model in result["per_model"]:
+        if "learned_mi" in model:
+            mi = model["learned_mi"]
+            print(f"{model['path']}: learned MI off by at most {mi['max_abs_bits']:.3f} bits on the heat map")
+        if "learned_belief" in model:
+            tv = model["learned_belief"]["mean_tv"]
+            print(f"{model['path']}: learned belief off by {tv:.3f} in mean total variation")
     print(f"wrote {json_path} and {png_path}")
     return 0
 

@@ -90,7 +90,7 @@ def mi_error(model: Any) -> dict[str, Any]:
     :return: ``max_abs_bits`` and ``mean_abs_bits`` over the heat map's cells (each sender floor
         cell, the receiver on its booth; a cell's error is the larger over the two goals),
         ``replay_mean_abs_bits`` and ``replay_max_abs_bits`` over the steps in the replay
-        (``replay_steps`` of them; NaN for an empty replay), ``worst_cell`` ``(x, y)`` and the
+        (``replay_steps`` of them; None for an empty replay), ``worst_cell`` ``(x, y)`` and the
         maps themselves (``learned``: per goal; ``exact``), NaN on walls.
     """
     learned, exact = learned_heatmap(model)
@@ -108,8 +108,8 @@ def mi_error(model: Any) -> dict[str, Any]:
         "max_abs_bits": float(np.nanmax(error)),
         "mean_abs_bits": float(np.nanmean(error)),
         "worst_cell": (int(x), int(y)),
-        "replay_mean_abs_bits": float("nan") if empty else float(replay_error.mean()),
-        "replay_max_abs_bits": float("nan") if empty else float(replay_error.max()),
+        "replay_mean_abs_bits": None if empty else float(replay_error.mean()),
+        "replay_max_abs_bits": None if empty else float(replay_error.max()),
         "replay_steps": len(replay_error),
         "learned": learned,
         "exact": exact,

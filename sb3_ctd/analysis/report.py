@@ -14,6 +14,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sb3_ctd.analysis.adaptation import adaptation
+from sb3_ctd.analysis.belief_error import belief_error
+from sb3_ctd.analysis.mi_error import mi_error
 from sb3_ctd.analysis.protocol import (
     RecurrentPolicy,
     causal_influence_of,
@@ -34,6 +36,12 @@ def load_policy(path: str | Path) -> tuple[RecurrentPolicy, PBMazeConfig | None]
     """The policy saved at ``path`` (a model zip of ``model.save``, or a policy zip of
     ``model.policy.save``) and the maze it was trained on (None for a policy zip, which does not
     record one). Raises ``ValueError`` with a one-line reason for a missing or unreadable file."""
+    model, policy = _load(path)
+    return policy, None if model is None else model.env_identity
+
+
+def _load(path: str | Path) -> tuple[Any, RecurrentPolicy]:
+    """The model saved at ``path`` (None for a policy zip) and its policy."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
@@ -44,9 +52,9 @@ def load_policy(path: str | Path) -> tuple[RecurrentPolicy, PBMazeConfig | None]
         raise ValueError(f"{path}: not a model or policy zip ({error})") from error
     if is_model:
         model = load_model(path)
-        return model.policy, model.env_identity
+        return model, model.policy
     try:
-        return MlpLstmPolicy.load(str(path), device="cpu"), None
+        return None, MlpLstmPolicy.load(str(path), device="cpu")
     except Exception as error:  # torch.load fails in many ways on a foreign zip
         raise ValueError(f"{path}: not an sb3-ctd policy file ({error})") from error
 
@@ -68,11 +76,12 @@ def analyze(
     CSV files in ``adapt_log_dir/model_K`` where given)."""
     if not paths:
         raise ValueError("give at least one model or policy file")
-    loaded = [load_policy(p) for p in paths]
-    config = config or next((c for _, c in loaded if c is not None), None) or PBMazeConfig.spbmaze()
-    policies = [policy for policy, _ in loaded]
+    loaded = [_load(p) for p in paths]
+    configs = (model.env_identity for model, _ in loaded if model is not None)
+    config = config or next(configs, None) or PBMazeConfig.spbmaze()
+    policies = [policy for _, policy in loaded]
     per_model: list[dict[str, Any]] = []
-    for path, policy in zip(paths, policies):
+    for path, (model, policy) in zip(paths, loaded):
         plays = play_interventions(policy, config, n_episodes, seed)  # each intervention played once
         per_model.append(
             {
@@ -80,6 +89,7 @@ def analyze(
                 "interventions": interventions_of(plays),
                 "signalling": signalling_of(plays["intact"]),
                 "causal_influence": causal_influence_of(plays["intact"], plays["negated"]),
+                **({} if model is None else learned_components(model, seed=seed)),
             }
         )
     result: dict[str, Any] = {
@@ -102,6 +112,22 @@ def analyze(
             for path, log in zip(paths, logs)
         ]
     return result
+
+
+def learned_components(model: Any, seed: int = 0) -> dict[str, Any]:
+    """How far a model's learned components are from PBMaze's exact ones: ``learned_mi``
+    (:func:`~sb3_ctd.analysis.mi_error.mi_error` without its maps) where it learns its MI source,
+    ``learned_belief`` (:func:`~sb3_ctd.analysis.belief_error.belief_error`) where it learns its
+    belief; nothing for a model with neither, or of another env."""
+    if not isinstance(model.env_identity, PBMazeConfig):
+        return {}
+    out: dict[str, Any] = {}
+    if getattr(model, "mi_model", None) is not None:
+        errors = mi_error(model)
+        out["learned_mi"] = {k: v for k, v in errors.items() if k not in ("learned", "exact")}
+    if getattr(model, "belief_model", None) is not None:
+        out["learned_belief"] = belief_error(model, seed=seed)
+    return out
 
 
 def _mean(rows: Any) -> dict[str, float | None]:

@@ -22,6 +22,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_ctd import CTDL, CTDUL, IQLMI
+from sb3_ctd.analysis import analyze
 from sb3_ctd.analysis.mi_error import draw_mi_error, mi_error, replay_states
 from sb3_ctd.channel.information import mutual_information_torch
 from sb3_ctd.common.buffers import EpisodeBatch
@@ -182,6 +183,10 @@ def test_mi_error_scores_the_heat_map_and_the_replay(tmp_path):
     assert 0 <= result["replay_mean_abs_bits"] <= result["replay_max_abs_bits"]
     png = draw_mi_error(model, tmp_path / "mi_error.png")
     assert png.stat().st_size > 10_000 and png.with_suffix(".json").is_file()
+    model.save(tmp_path / "model.zip")  # sb3-ctd analyze reports it (the replay is not saved)
+    report = analyze([tmp_path / "model.zip"], n_episodes=4)["per_model"][0]["learned_mi"]
+    assert report["max_abs_bits"] == pytest.approx(result["max_abs_bits"], abs=1e-6)
+    assert report["replay_steps"] == 0 and report["replay_mean_abs_bits"] is None and "learned" not in report
 
 
 def test_mi_error_refuses_a_model_without_a_learned_source():
