@@ -57,10 +57,10 @@ class BeliefSettings:
     """
 
     hidden_size: int = 64
-    learning_rate: float = 1e-3
+    learning_rate: float = 3e-3
     train_freq: int = 2
-    n_simulated: int = 32
-    gradient_steps: int = 1
+    n_simulated: int = 16
+    gradient_steps: int = 4
     batch_size: int = 32
     buffer_size: int = 2000
 
@@ -242,9 +242,12 @@ class BeliefReplay:
     def sample(
         self, agent_index: int, batch_size: int, rng: np.random.Generator, device: th.device
     ) -> tuple[th.Tensor, ...]:
-        """``batch_size`` stored games of agent ``agent_index`` (uniformly, with replacement) as tensors."""
+        """``batch_size`` stored games of agent ``agent_index`` (uniformly, with replacement) as
+        tensors, cut after the last step any of them has."""
         rows = rng.integers(0, self.size[agent_index], size=batch_size)
-        return tuple(th.as_tensor(array[rows], device=device) for array in self.data[agent_index].values())
+        data = self.data[agent_index]
+        horizon = int(np.flatnonzero(data["mask"][rows].any(axis=0)).max(initial=0)) + 1
+        return tuple(th.as_tensor(array[rows, :horizon], device=device) for array in data.values())
 
 
 class LearnedBeliefTracker:

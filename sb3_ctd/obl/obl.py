@@ -68,8 +68,8 @@ class OBL(RecurrentQAlgorithm):
     :param temperature: Boltzmann temperature of pi_1 (the paper: 0.1).
     :param belief: ``"exact"`` (the env's exact pi_0 belief) or ``"learned"``.
     :param belief_kwargs: the learned belief's settings (:class:`~sb3_ctd.obl.learned_belief.BeliefSettings`:
-        ``hidden_size`` 64, ``learning_rate`` 1e-3, ``train_freq`` 2, ``n_simulated`` 32,
-        ``gradient_steps`` 1, ``batch_size`` 32, ``buffer_size`` 2000); only with ``belief="learned"``.
+        ``hidden_size`` 64, ``learning_rate`` 3e-3, ``train_freq`` 2, ``n_simulated`` 16,
+        ``gradient_steps`` 4, ``batch_size`` 32, ``buffer_size`` 2000); only with ``belief="learned"``.
     """
 
     def __init__(
