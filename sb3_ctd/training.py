@@ -24,6 +24,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_ctd.analysis.learned import learned_component_errors
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.callbacks import (
     CTDEvalCallback,
@@ -190,6 +191,7 @@ def _train(
             seed=eval_seed,
             verbose=verbose,
             callback_after_eval=_stopper(settings),
+            extra_metrics=learned_component_errors,
         )
         return _learn(settings, model, evaluator, checkpoint, log, progress_bar)
 

@@ -77,6 +77,8 @@ class CTDEvalCallback(EpisodeCallback):
 
     :param eval_env: a PBMaze env or a VecEnv of them (a VecEnv batches the evaluation).
     :param eval_freq: evaluate every this many training episodes (the paper: 20).
+    :param extra_metrics: more metrics of the model, recorded with each evaluation's (the
+        training runs' :func:`~sb3_ctd.analysis.learned.learned_component_errors`).
     :param callback_after_eval: run after every evaluation, as in SB3's ``EvalCallback``; it may
         stop training (SB3's ``StopTrainingOnRewardThreshold`` reads :attr:`best_mean_reward`,
         the best greedy task return so far, and :attr:`last_mean_reward`).
@@ -92,8 +94,10 @@ class CTDEvalCallback(EpisodeCallback):
         seed: int | None = 0,
         verbose: int = 0,
         callback_after_eval: BaseCallback | None = None,
+        extra_metrics: Callable[[Any], dict[str, float]] | None = None,
     ):
         super().__init__(eval_freq, verbose)
+        self.extra_metrics = extra_metrics
         self.callback_after_eval = callback_after_eval
         if callback_after_eval is not None:
             callback_after_eval.parent = self
@@ -112,6 +116,8 @@ class CTDEvalCallback(EpisodeCallback):
 
     def _on_episodes(self) -> bool:
         metrics = evaluate(self.model, self.eval_env, self.n_eval_episodes, self.deterministic, self.seed)
+        if self.extra_metrics is not None:
+            metrics.update(self.extra_metrics(self.model))
         self.last_metrics = metrics
         self.last_mean_reward = metrics["mean_return"]
         self.best_mean_reward = max(self.best_mean_reward, self.last_mean_reward)

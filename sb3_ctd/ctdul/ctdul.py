@@ -14,29 +14,15 @@ from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.common.cnet import CNetOutput
 from sb3_ctd.common.exploration import linear_epsilon
 from sb3_ctd.common.policies import MlpLstmPolicy
-from sb3_ctd.common.validation import check_non_negative, check_probability
 from sb3_ctd.ctdl.ctdl import CTDL
 from sb3_ctd.ctdul.compat import upgrade_saved_ctdul
 from sb3_ctd.ctdul.rewards import first_steps, listener_bonuses, listener_keys, one_shot_bonuses
 from sb3_ctd.ctdul.switch import check_env_of, greedy_high_mi_fraction
 from sb3_ctd.ctdul.utilization import UTILIZATIONS, Utilization
+from sb3_ctd.ctdul.validation import check_ctdul_arguments
 from sb3_ctd.dial.dial import heard_a_token
 
 DISCOVERY, UTILIZATION = "discovery", "utilization"
-
-
-def _discovery_exploration(value: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
-    """``discovery_exploration`` checked: None, or (initial, final) epsilons in [0, 1] and a decay >= 0."""
-    if value is None:
-        return None
-    if not isinstance(value, (tuple, list)) or len(value) != 3:
-        raise ValueError(f"discovery_exploration must be None or (initial, final, decay), got {value!r}")
-    initial, final, decay = (float(v) for v in value)
-    check_probability(
-        **{"discovery_exploration's initial_eps": initial, "discovery_exploration's final_eps": final}
-    )
-    check_non_negative(**{"discovery_exploration's decay": decay})
-    return initial, final, decay
 
 
 class CTDUL(CTDL):
@@ -85,6 +71,8 @@ class CTDUL(CTDL):
     :param beta: MI reward factor during discovery (the paper: 2.0); with ``kappa``, 0: no MI at all.
     :param kappa: MI loss factor during discovery (the paper: 1.0).
     :param mi: the MI source, ``"exact"`` (the env's) or ``"learned"`` (:class:`~sb3_ctd.ctdl.CTDL`).
+    :param belief: discovery's OBL belief, ``"exact"`` or ``"learned"``, with ``belief_kwargs``
+        (:class:`~sb3_ctd.obl.OBL`).
     :param n_discovery_episodes: episodes of discovery (fixed switch), or the most of them (auto).
     :param switch: ``"auto"`` or ``"fixed"``.
     :param switch_threshold: the fraction of greedy episodes reaching high MI that counts as
@@ -141,6 +129,8 @@ class CTDUL(CTDL):
         beta: float = 2.0,
         kappa: float = 1.0,
         mi: str = "exact",
+        belief: str = "exact",
+        belief_kwargs: dict[str, Any] | None = None,
         n_discovery_episodes: int = 5_000,
         switch: str = "auto",
         switch_threshold: float = 0.9,
@@ -160,21 +150,18 @@ class CTDUL(CTDL):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if switch not in ("auto", "fixed"):
-            raise ValueError(f"switch must be 'auto' or 'fixed', got {switch!r}")
-        if utilization not in UTILIZATIONS:
-            raise ValueError(f"utilization must be one of {sorted(UTILIZATIONS)}, got {utilization!r}")
-        if discovery_targets not in ("obl", "iql"):
-            raise ValueError(f"discovery_targets must be 'obl' or 'iql', got {discovery_targets!r}")
-        for name, value, minimum in (
-            ("n_discovery_episodes", n_discovery_episodes, 0),
-            ("switch_patience", switch_patience, 1),
-        ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-                raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
-        check_probability(switch_threshold=switch_threshold, iql_lambda=iql_lambda)
-        check_non_negative(delivery_bonus=delivery_bonus, listener_bonus=listener_bonus)
-        self.discovery_exploration = _discovery_exploration(discovery_exploration)
+        self.discovery_exploration = check_ctdul_arguments(
+            switch=switch,
+            utilization=utilization,
+            discovery_targets=discovery_targets,
+            n_discovery_episodes=n_discovery_episodes,
+            switch_patience=switch_patience,
+            switch_threshold=switch_threshold,
+            iql_lambda=iql_lambda,
+            delivery_bonus=delivery_bonus,
+            listener_bonus=listener_bonus,
+            discovery_exploration=discovery_exploration,
+        )
         self.n_discovery_episodes = n_discovery_episodes
         self.switch = switch
         self.switch_threshold = float(switch_threshold)
@@ -210,6 +197,8 @@ class CTDUL(CTDL):
             beta=beta,
             kappa=kappa,
             mi=mi,
+            belief=belief,
+            belief_kwargs=belief_kwargs,
             n_threads=n_threads,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,

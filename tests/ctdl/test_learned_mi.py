@@ -193,3 +193,14 @@ def test_mi_error_refuses_a_model_without_a_learned_source():
     env = make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=2, seed=0)
     with pytest.raises(ValueError, match="mi='learned'"):
         mi_error(CTDL("MlpLstmPolicy", env, **QUICK))
+
+
+def test_ctdul_with_both_components_learned_trains_saves_and_resumes(tmp_path):
+    env = make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=4, seed=0)
+    kwargs = dict(mi="learned", belief="learned", n_discovery_episodes=40, switch="fixed")
+    model = CTDUL("MlpLstmPolicy", env, **QUICK, **kwargs).learn(1_200)
+    assert model.stage == "utilization" and model.mi_model is not None and model.belief_model is not None
+    model.save(tmp_path / "model.zip")
+    loaded = CTDUL.load(tmp_path / "model.zip", env=make_vec_env("sb3_ctd/SPBMaze-v0", n_envs=4, seed=1))
+    assert loaded.mi == "learned" and loaded.belief == "learned" and loaded.belief_model is not None
+    loaded.learn(200, reset_num_timesteps=False)
