@@ -43,7 +43,7 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
     the env's MI source (the channel protocol's ``mi`` capability) and are stored with each step. With
     ``mi="learned"`` they come from a :class:`~sb3_ctd.ctdl.learned_mi.TokenModel` trained on the replay
     (both agents' observations and the sender's action -> the token heard next;
-    :attr:`mi_model_gradient_steps` updates per update of the agents, its own Adam): stored at rollout
+    :attr:`mi_model_gradient_steps` updates per round of the agents' updates, its own Adam): stored at rollout
     time from the model of that time (what CTDUL's rollout-time rules read), and recomputed from the
     current model for every sampled batch, so that the rewards and the MI loss of an update use the latest
     estimate; OBL's fictitious states get theirs at rollout time. The model and its optimizer are saved
@@ -62,9 +62,9 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
     """
 
     trains_mi_value_head = True
-    #: the learned MI model's Adam learning rate, hidden width, and its updates per update of the
-    #: agents, each on this many episodes of the replay (tokens are rare before discovery: the
-    #: model needs many more samples than the agents' one batch)
+    #: the learned MI model's Adam learning rate, hidden width, and its updates per round of the
+    #: agents' updates (every ``train_freq`` episodes), each on this many episodes of the replay
+    #: (tokens are rare before discovery: the model needs many more samples than the agents' batch)
     mi_model_learning_rate: float = 1e-3
     mi_model_hidden_dim: int = 64
     mi_model_gradient_steps: int = 4
@@ -168,21 +168,27 @@ class MIShapingAlgorithm(RecurrentQAlgorithm):
         assert self.channel.mi is not None  # required
         return self.channel.mi.mi(states)
 
-    def _prepare_batch(self, batch: EpisodeBatch) -> EpisodeBatch:
-        """With a learned MI source: :attr:`mi_model_gradient_steps` updates of its model on
-        episodes of the replay, then the batch's MI rewards and tables recomputed from it."""
-        batch = super()._prepare_batch(batch)
+    def train(self, gradient_steps: int, batch_size: int) -> None:
+        """With a learned MI source, :attr:`mi_model_gradient_steps` updates of its model on
+        episodes of the replay first (as many whatever the agents' ``gradient_steps``: its data
+        come by the episode), then the agents' updates."""
         model = self.mi_model
-        if model is None:
+        if model is not None:
+            for _ in range(self.mi_model_gradient_steps):
+                sample = self._episode_buffer.sample(self.mi_model_batch_size, self._rng)
+                loss = token_model_loss(model, sample, self.channel)
+                model.optimizer.zero_grad()
+                loss.backward()
+                model.optimizer.step()
+                self.logger.record_mean("train/mi_model_loss", loss.item())
+        super().train(gradient_steps, batch_size)
+
+    def _prepare_batch(self, batch: EpisodeBatch) -> EpisodeBatch:
+        """With a learned MI source: the batch's MI rewards and tables recomputed from its model."""
+        batch = super()._prepare_batch(batch)
+        if self.mi_model is None:
             return batch
-        for _ in range(self.mi_model_gradient_steps):
-            sample = self._episode_buffer.sample(self.mi_model_batch_size, self._rng)
-            loss = token_model_loss(model, sample, self.channel)
-            model.optimizer.zero_grad()
-            loss.backward()
-            model.optimizer.step()
-            self.logger.record_mean("train/mi_model_loss", loss.item())
-        tables, mi = learned_tables_and_mi(model, joint_observations(batch.observations)[:, :-1])
+        tables, mi = learned_tables_and_mi(self.mi_model, joint_observations(batch.observations)[:, :-1])
         return batch._replace(extras={**batch.extras, "mi": mi * batch.mask, "mi_table": tables})
 
     def _rewards(self, batch: EpisodeBatch, agent_index: int | None = None) -> th.Tensor:
