@@ -102,3 +102,10 @@ def test_reproduce_time_reads_a_reproduction(tmp_path, monkeypatch, capsys):
     load("reproduce_time").main()
     printed = capsys.readouterr().out
     assert "| ctu |" in printed and "7 distinct trials: 28 episodes" in printed
+
+
+def test_learned_components_times_an_update_round_with_and_without_the_mi_model(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    benchmark = load("learned_components")
+    timings = benchmark.update_round_ms(repeats=1)
+    assert set(timings) == {"agents and MI model", "agents alone"} and min(timings.values()) > 0
