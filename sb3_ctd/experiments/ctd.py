@@ -41,6 +41,11 @@ METRICS = {
     "channel_live_fraction": "live-channel fraction",
     "hint_probability": "P(hint) on the live channel",
 }
+#: What a run with a learned MI source or belief also records at each evaluation, drawn where present.
+LEARNED_METRICS = {
+    "learned_mi_max_abs_bits": "learned MI: largest error (bits)",
+    "learned_belief_mean_tv": "learned belief: mean TV",
+}
 TITLE = "Cheap talk discovery on SPBMaze (greedy evaluation; mean and standard error over seeds)"
 #: Episode counts at which the summary reads each run (and its final evaluation).
 CHECKPOINTS = (200, 400, 1000)
@@ -72,12 +77,21 @@ def jobs_for(args: argparse.Namespace, algos: Sequence[str], env_id: str = ENV_I
 
 
 def curves(jobs: Sequence[TrainJob]) -> tuple[np.ndarray, dict[str, dict[str, np.ndarray]]]:
-    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array."""
-    return eval_curves(jobs, METRICS, metric)
+    """Evaluation episodes and, per label and metric, a ``(seeds, evaluations)`` array: the
+    :data:`METRICS`, and the :data:`LEARNED_METRICS` that some run recorded."""
+    recorded = {key for job in jobs for row in job.eval_rows()[:1] for key in row}
+    return eval_curves(jobs, [*METRICS, *(m for m in LEARNED_METRICS if m in recorded)], metric)
+
+
+def _discovered(row: dict[str, float], optimal: int) -> bool:
+    """An evaluation of a discovered booth: reached in the optimal steps, the channel live in at
+    least 80% of the steps."""
+    return row["steps_to_booth"] == optimal and row["channel_live_fraction"] >= 0.8
 
 
 def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:
-    """Per label: each seed's metrics at the checkpoints and at the end, and the discovery counts."""
+    """Per label: each seed's metrics at the checkpoints and at the end, the discovery counts, and
+    each seed's first discovered evaluation (``first_discovered``, None: never)."""
     summary: dict[str, dict] = {}
     for label in dict.fromkeys(job.label for job in jobs):
         seeds: dict[int, dict[str, Any]] = {}  # checkpoint name -> its metrics (None: not reached)
@@ -94,17 +108,21 @@ def summarize(jobs: Sequence[TrainJob], optimal: int) -> dict[str, dict]:
                 for name, row in points.items()
             }
         discovered = {
-            name: sum(
-                1
-                for s in seeds.values()
-                if s[name]
-                and s[name]["steps_to_booth"] == optimal
-                and s[name]["channel_live_fraction"] >= 0.8
-            )
+            name: sum(1 for s in seeds.values() if s[name] and _discovered(s[name], optimal))
             for name in [*(f"at_{c}" for c in CHECKPOINTS), "final"]
         }
         quiet = sum(1 for s in seeds.values() if s["final"]["channel_live_fraction"] <= 0.1)
-        summary[label] = {"seeds": seeds, "discovered": discovered, "live_fraction_at_most_0.1_final": quiet}
+        first = {
+            job.seed: next((r["episodes"] for r in job.eval_rows() if _discovered(r, optimal)), None)
+            for job in jobs
+            if job.label == label
+        }
+        summary[label] = {
+            "seeds": seeds,
+            "discovered": discovered,
+            "first_discovered": first,
+            "live_fraction_at_most_0.1_final": quiet,
+        }
     return summary
 
 
@@ -116,14 +134,19 @@ def plot(
     title: str | None = None,
 ) -> Path:
     """The CTD figure: per algorithm, the mean over seeds of each metric with its standard error
-    shaded, against training episodes; the optimal steps to the booth dashed.
+    shaded, against training episodes; the optimal steps to the booth dashed; the learned
+    components' errors where the runs recorded them.
 
     :param data: label -> metric -> ``(seeds, evaluations)``, as :func:`curves` returns.
     :param title: the figure's title (default: what it shows).
     """
-    fig, axes = plotting.figure(1, len(METRICS), (5.0, 3.6))
+    panels = {
+        **METRICS,
+        **{m: label for m, label in LEARNED_METRICS.items() if m in next(iter(data.values()))},
+    }
+    fig, axes = plotting.figure(1, len(panels), (5.0, 3.6))
     axes = axes[0]
-    for ax, (name, ylabel) in zip(axes, METRICS.items()):
+    for ax, (name, ylabel) in zip(axes, panels.items()):
         hline = optimal if name == "steps_to_booth" else None
         plotting.plot_curves(ax, x, {label: d[name] for label, d in data.items()}, ylabel, hline, "optimal")
     axes[0].set_ylim(0, None)
