@@ -30,6 +30,7 @@ import torch as th
 from sb3_ctd import __version__
 from sb3_ctd.common.callbacks import format_duration
 from sb3_ctd.common.evaluation import evaluate
+from sb3_ctd.envs.interventions import INTERVENTIONS
 from sb3_ctd.envs.pbmaze import maze_config
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import ACTION_NAMES
@@ -159,13 +160,19 @@ def _analyze(args: argparse.Namespace) -> int:
     returns = result["interventions"]
     print(
         "greedy return with the channel "
-        + ", ".join(f"{name} {returns[name]:.2f}" for name in ("intact", "constant", "noise", "negated"))
+        + ", ".join(f"{name} {returns[name]:.2f}" for name in INTERVENTIONS)
         + f" (random guessing {PBMazeConfig.from_dict(result['config']).random_guess_return:.2f}); "
         + f"goal-token MI {result['signalling']['mi_bits']:.2f} bits"
     )
+    print("code carried by " + ", ".join(f"{c} {share:.0%}" for c, share in result["code_carriers"].items()))
     if "cross_play" in result:
         print(f"cross-play: same code in {result['cross_play']['shared_convention']:.0%} of pairs")
     for model in result["per_model"]:
+        r = model["interventions"]
+        print(
+            f"{model['path']}: code carried by {model['code_carrier']} "
+            f"(intact {r['intact']:.2f}, constant {r['constant']:.2f}, delayed {r['delayed']:.2f})"
+        )
         if "learned_mi" in model:
             mi = model["learned_mi"]
             print(f"{model['path']}: learned MI off by at most {mi['max_abs_bits']:.3f} bits on the heat map")
@@ -233,8 +240,9 @@ def build_parser() -> argparse.ArgumentParser:
         "analyze",
         help="is the talk real? interventions on the channel, signalling, cross-play",
         description="Measure the protocol of saved models or policies (sb3_ctd.analysis): the task\n"
-        "return with the channel intact, constant, noisy or negated, the sender's signalling, the\n"
-        "token's causal influence on the receiver, and with several files the cross-play matrix.\n"
+        "return with the channel intact, constant, noisy, negated or delayed (and so whether the\n"
+        "code is in the token or its timing), the sender's signalling, the token's causal\n"
+        "influence on the receiver, and with several files the cross-play matrix.\n"
         "Writes DIR/analysis.json and DIR/analysis.png.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -47,6 +47,8 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
     for figure in ("layouts_dev.png", "layouts_dev_returns.png", "layouts_dev_runs.png"):
         assert (tmp_path / figure).stat().st_size > 0
     assert data["runs_figure"] == str(tmp_path / "layouts_dev_runs.png")
+    assert data["learners"] == layouts.learner_table(data["summary"])
+    assert set(data["learners"]) == {"CTDUL", "IQL"}
     run = tmp_path / "dev" / "far-booth" / "ctdul" / "seed_0" / "config.json"
     assert json.loads(run.read_text())["run"]["env_kwargs"]["config"]["booths"][0]["position"] == [6, 0]
 
@@ -101,3 +103,23 @@ def test_ending_reads_only_the_last_evaluations():
     assert layouts.ending(early + late) == "one token understood"
     assert layouts.ending(early + late[:2]) == "both tokens used"
     assert layouts.ending([_evaluation(1.0, 1.0, {})] * 3 + late) == "one token understood"
+
+
+def test_the_learner_table_counts_solved_runs_endings_and_solved_from_per_learner():
+    def run(test_return, ending, solved_from):
+        return {"test_greedy_return": test_return, "ending": ending, "solved_from_episode": solved_from}
+
+    summary = {
+        "CTDUL@a": {"0": run(1.0, "solved", 5000), "1": run(0.57, "one token understood", None)},
+        "CTDUL@b": {"0": run(0.95, "solved", 7000), "1": run(0.9, "solved", None)},
+        "OBL+DIAL@a": {"0": run(0.14, "no delivery", None), "1": run(None, None, None)},
+    }
+    table = layouts.learner_table(summary)
+    assert table["CTDUL"] == {
+        "runs": 4,
+        "solved": 0.75,  # a test return of 0.9 or more
+        "endings": {"solved": 3, "one token understood": 1},
+        "solved_from_episode": 6000.0,  # of the solved runs with a solved-from episode
+    }
+    assert table["OBL+DIAL"]["solved"] == 0.0 and table["OBL+DIAL"]["solved_from_episode"] is None
+    assert table["OBL+DIAL"]["endings"] == {"no delivery": 1, "None": 1}  # a run without evaluations

@@ -8,7 +8,9 @@ evaluation seeds, so two measures of one policy differ only by what they change.
 - :func:`signalling`: the sender's delivered tokens per goal, their mutual information with the
   goal (bits) and the speaker's consistency;
 - :func:`interventions`: the task return with the channel intact, with every heard token replaced
-  by a constant, by uniform noise, or negated (:class:`~sb3_ctd.envs.interventions.ChannelIntervention`);
+  by a constant, by uniform noise, negated, or delayed by a few live steps
+  (:class:`~sb3_ctd.envs.interventions.ChannelIntervention`), and :func:`code_carrier`: whether
+  the code is in the token's value, its timing, both or neither;
 - :func:`causal_influence`: how much the heard token moves the receiver (its action distribution on
   the step it hears the token, the exit it takes);
 - :func:`cross_play`: seed i's sender with seed j's receiver, for every pair of policies.
@@ -158,7 +160,12 @@ INTERVENTION_PLAYS = {
     **{f"constant_{name}": ("constant", token) for token, name in TOKEN_NAMES.items()},
     "noise": ("noise", None),
     "negated": ("negated", None),
+    "delayed": ("delayed", None),
 }
+#: How far below ``intact`` an intervention's return must fall to count as breaking the code.
+CODE_DROP = 0.2
+#: The answers of :func:`code_carrier`.
+CODE_CARRIERS = ("token", "timing", "both", "none")
 
 
 def play_interventions(
@@ -188,6 +195,23 @@ def interventions_of(plays: dict[str, list[EpisodeRecord]]) -> dict[str, float]:
     out = {name: mean_return(records) for name, records in plays.items()}
     out["constant"] = float(np.mean([out[f"constant_{name}"] for name in TOKEN_NAMES.values()]))
     return out
+
+
+def code_carrier(interventions: dict[str, float], drop: float = CODE_DROP) -> str:
+    """What carries the code, from the greedy returns ``intact``, ``constant`` and ``delayed`` of
+    :func:`interventions`: a constant token keeps the timing of the live steps and removes the
+    value, a delay keeps the values and moves their timing, so a return at least ``drop`` below
+    ``intact`` under one of them only says that the receiver reads what it removes: ``"token"``
+    (constant drops, delayed does not), ``"timing"`` (delayed drops, constant does not),
+    ``"both"``, or ``"none"`` (neither: the receiver does not depend on the channel in a way
+    these detect). Returns are compared to 1e-9, so a drop of exactly ``drop`` counts."""
+    if drop <= 0:
+        raise ValueError(f"drop must be > 0, got {drop}")
+    intact = interventions["intact"]
+    token, timing = (intact - interventions[k] >= drop - 1e-9 for k in ("constant", "delayed"))
+    if token and timing:
+        return "both"
+    return "token" if token else "timing" if timing else "none"
 
 
 def causal_influence_of(
@@ -225,8 +249,8 @@ def interventions(
     policy: RecurrentPolicy, config: PBMazeConfig, n_episodes: int = 200, seed: int = 0
 ) -> dict[str, float]:
     """Greedy task returns with the channel ``intact``, ``constant`` (the mean over the constant
-    tokens -1 and +1, each also under ``constant_-1`` / ``constant_+1``), ``noise`` and
-    ``negated``, on the same episodes' seeds."""
+    tokens -1 and +1, each also under ``constant_-1`` / ``constant_+1``), ``noise``,
+    ``negated`` and ``delayed`` (by 1 to 3 live steps), on the same episodes' seeds."""
     return interventions_of(play_interventions(policy, config, n_episodes, seed))
 
 

@@ -17,8 +17,10 @@ from sb3_ctd.analysis.adaptation import adaptation
 from sb3_ctd.analysis.belief_error import belief_error
 from sb3_ctd.analysis.mi_error import mi_error
 from sb3_ctd.analysis.protocol import (
+    CODE_CARRIERS,
     RecurrentPolicy,
     causal_influence_of,
+    code_carrier,
     cross_play,
     interventions_of,
     play_interventions,
@@ -29,7 +31,7 @@ from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.registry import load_model
 
 #: The interventions in the order the figure shows them.
-BARS = ("intact", "constant_-1", "constant_+1", "noise", "negated")
+BARS = ("intact", "constant_-1", "constant_+1", "noise", "negated", "delayed")
 
 
 def load_policy(path: str | Path) -> tuple[RecurrentPolicy, PBMazeConfig | None]:
@@ -71,9 +73,11 @@ def analyze(
     """Every measure of :mod:`sb3_ctd.analysis.protocol` for the policies saved at ``paths`` on
     ``config`` (default: the first model's maze, else SPBMaze): ``interventions``,
     ``signalling`` and ``causal_influence`` as the mean over the policies with each policy's
-    under ``per_model``, ``cross_play`` with two or more, and, with ``adapt`` (model zips only:
-    it trains), each model's :func:`~sb3_ctd.analysis.adaptation.adaptation` (its evaluations as
-    CSV files in ``adapt_log_dir/model_K`` where given)."""
+    under ``per_model`` (there also its :func:`~sb3_ctd.analysis.protocol.code_carrier`),
+    ``code_carriers`` (the fraction of the policies with each carrier), ``cross_play`` with two
+    or more, and, with ``adapt`` (model zips only: it trains), each model's
+    :func:`~sb3_ctd.analysis.adaptation.adaptation` (its evaluations as CSV files in
+    ``adapt_log_dir/model_K`` where given)."""
     if not paths:
         raise ValueError("give at least one model or policy file")
     loaded = [_load(p) for p in paths]
@@ -83,10 +87,12 @@ def analyze(
     per_model: list[dict[str, Any]] = []
     for path, (model, policy) in zip(paths, loaded):
         plays = play_interventions(policy, config, n_episodes, seed)  # each intervention played once
+        returns = interventions_of(plays)
         per_model.append(
             {
                 "path": str(path),
-                "interventions": interventions_of(plays),
+                "interventions": returns,
+                "code_carrier": code_carrier(returns),
                 "signalling": signalling_of(plays["intact"]),
                 "causal_influence": causal_influence_of(plays["intact"], plays["negated"]),
                 **({} if model is None else learned_components(model, seed=seed)),
@@ -99,6 +105,9 @@ def analyze(
         "interventions": _mean(m["interventions"] for m in per_model),
         "signalling": _mean({k: m["signalling"][k] for k in ("mi_bits", "consistency")} for m in per_model),
         "causal_influence": _mean(m["causal_influence"] for m in per_model),
+        "code_carriers": {
+            c: sum(m["code_carrier"] == c for m in per_model) / len(per_model) for c in CODE_CARRIERS
+        },
         "per_model": per_model,
     }
     if len(policies) > 1:
@@ -167,7 +176,7 @@ def plot(result: dict[str, Any]) -> Figure:
     ax.set_ylim(-0.6, 1.05)
     ax.set_ylabel("greedy task return")
     ax.set_title(f"The channel intervened on ({len(values)} model(s), {result['n_episodes']} episodes)")
-    ax.legend(fontsize=8, loc="upper right")
+    ax.legend(fontsize=8, loc="lower left")
     if cross:
         ax = axes[1]
         matrix = np.array(cross["returns"])

@@ -81,8 +81,12 @@ class CTDUL(CTDL):
     :param discovery_targets: ``"obl"`` (CTDL) or ``"iql"`` (double-Q targets during discovery too:
         the paper's IQL + MI + DIAL ablation).
     :param utilization: the utilization learner after the switch, a key of
-        :data:`~sb3_ctd.ctdul.utilization.UTILIZATIONS`: ``"dial"`` (IQL + DIAL, the paper's) or
-        ``"iql"`` (IQL alone: the CTDL + IQL ablation).
+        :data:`~sb3_ctd.ctdul.utilization.UTILIZATIONS`: ``"dial"`` (IQL + DIAL, the paper's),
+        ``"dial_st"`` (with the straight-through DRU), ``"dial_pl"`` (with a positive-listening
+        bias), ``"vdn_dial"`` (value decomposition under DIAL) or ``"iql"`` (IQL alone: the
+        CTDL + IQL ablation).
+    :param utilization_kwargs: the utilization learner's own parameters (its constructor's
+        keyword arguments, e.g. ``{"weight": 0.1}`` for ``"dial_pl"``).
     :param iql_lambda: the lambda in [0, 1] of Peng's Q(lambda) targets after the switch
         (:func:`~sb3_ctd.common.targets.lambda_returns`; 1: the Monte-Carlo return within the
         episode, 0: one-step targets). Below 1 a walk is valued by the cells it reached as well as
@@ -137,6 +141,7 @@ class CTDUL(CTDL):
         switch_patience: int = 3,
         discovery_targets: str = "obl",
         utilization: str = "dial",
+        utilization_kwargs: dict[str, Any] | None = None,
         iql_lambda: float = 0.8,
         delivery_bonus: float = 0.5,
         listener_bonus: float = 0.1,
@@ -168,6 +173,7 @@ class CTDUL(CTDL):
         self.switch_patience = switch_patience
         self.discovery_targets = discovery_targets
         self.utilization = utilization
+        self.utilization_kwargs = dict(utilization_kwargs or {})
         self.iql_lambda = float(iql_lambda)
         self.delivery_bonus = float(delivery_bonus)
         self.listener_bonus = float(listener_bonus)
@@ -222,7 +228,8 @@ class CTDUL(CTDL):
         if self.saved_version == "0.1.0":
             upgrade_saved_ctdul(self.__dict__)
         super()._setup_model()
-        self.utilization_part: Utilization = UTILIZATIONS[self.utilization](self)
+        part = UTILIZATIONS[self.utilization]
+        self.utilization_part: Utilization = part.build(self, self.utilization_kwargs)
         self.policy.mi_in_q_values = self.stage == DISCOVERY  # a loaded model is in its stage
         self.policy.message_hints = self._utilizing and self.utilization_part.message_hints
         self._check_env: DummyVecEnv | None = None

@@ -30,14 +30,31 @@ from sb3_ctd.common.q_learning import RecurrentQAlgorithm
 from sb3_ctd.common.validation import check_non_negative
 from sb3_ctd.iql.iql import IQL
 
+#: TD losses of a batch given its online unrolls and the replay it came from (for cached targets).
+TDLosses = Callable[[EpisodeBatch, dict[str, CNetOutput], EpisodeReplayBuffer], dict[str, th.Tensor]]
 
-def dru(messages: th.Tensor, sigma: float, scale: float = 1.0, training: bool = True) -> th.Tensor:
+
+def dru(
+    messages: th.Tensor,
+    sigma: float,
+    scale: float = 1.0,
+    training: bool = True,
+    straight_through: bool = False,
+) -> th.Tensor:
     """DIAL's discretise/regularise unit mapped to the token's range: ``2 sigmoid(scale m + noise) - 1``
-    with Gaussian noise of std ``sigma`` in training, the sign of ``m`` (+-1) at execution."""
+    with Gaussian noise of std ``sigma`` in training, the sign of ``m`` (+-1) at execution.
+
+    ``straight_through`` (the ST-DRU of Vanneste et al. 2022): in training too the receiver is fed
+    the sign of the noisy message, the token it would hear at execution, and the gradient is the
+    sigmoid's, so that the receiver learns on the inputs it meets when it plays."""
     if not training:
         return th.where(messages > 0, 1.0, -1.0).to(messages.dtype)
     noise = th.randn_like(messages) * sigma if sigma else 0.0
-    return 2.0 * th.sigmoid(scale * messages + noise) - 1.0
+    soft = 2.0 * th.sigmoid(scale * messages + noise) - 1.0
+    if not straight_through:
+        return soft
+    hard = th.where(soft > 0, 1.0, -1.0).to(soft.dtype)
+    return soft + (hard - soft).detach()
 
 
 def with_live_tokens(
@@ -60,6 +77,7 @@ class DIALPart:
     :param dru_sigma: std of the DRU's training noise.
     :param message_scale: the message's scale before the DRU.
     :param keeps: which finished episodes DIAL's replay stores.
+    :param straight_through: the straight-through DRU (:func:`dru`).
     """
 
     def __init__(
@@ -70,8 +88,10 @@ class DIALPart:
         dru_sigma: float,
         message_scale: float,
         keeps: Callable[[dict[str, np.ndarray]], bool],
+        straight_through: bool = False,
     ) -> None:
         self.model = model
+        self.straight_through = bool(straight_through)
         self.batch_size = batch_size
         self.dru_sigma = dru_sigma
         self.message_scale = message_scale
@@ -103,18 +123,22 @@ class DIALPart:
         after every step it heard one."""
         model, channel = self.model, self.model.channel
         sender = model._unroll(batch, AGENTS[0])
-        tokens = dru(sender.message[:, :-1], self.dru_sigma, self.message_scale)
+        tokens = dru(
+            sender.message[:, :-1], self.dru_sigma, self.message_scale, straight_through=self.straight_through
+        )
         receiver = batch.observations[AGENTS[1]]
         heard = channel.heard(receiver[:, 1:]) & batch.mask
         observations = with_live_tokens(receiver, heard, tokens, channel.token_index)
         return {AGENTS[0]: sender, AGENTS[1]: model._unroll(batch, AGENTS[1], observations)}
 
-    def losses(self) -> dict[str, th.Tensor]:
-        """Both agents' TD losses on a batch of DIAL's replay, the receiver fed live messages."""
+    def losses(self, td_losses: TDLosses | None = None) -> dict[str, th.Tensor]:
+        """The TD losses (``td_losses``, by default the learner's per-agent ones) on a batch of
+        DIAL's replay, the receiver fed live messages."""
         if len(self.replay) == 0:
             return {}
         batch = self.replay.sample(self.batch_size, self.model._rng)
-        losses = self.model._td_losses(batch, self.unroll(batch), self.replay)
+        td_losses = self.model._td_losses if td_losses is None else td_losses
+        losses = td_losses(batch, self.unroll(batch), self.replay)
         return {f"dial_{name}": loss for name, loss in losses.items()}
 
     def save(self, path: str | pathlib.Path | io.BufferedIOBase, verbose: int = 0) -> None:

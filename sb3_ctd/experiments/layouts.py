@@ -165,6 +165,31 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
     return summary
 
 
+def learner_table(summary: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per algorithm label, over every layout and seed of :func:`summarize`'s ``summary``: the
+    number of ``runs``, the fraction ``solved`` (greedy test return at least
+    :data:`~sb3_ctd.common.callbacks.SOLVED`), how the runs end (``endings``: a count per
+    :func:`ending`) and the mean ``solved_from_episode`` of the solved runs (None without one):
+    the CTU benchmark's table, one row per utilization learner."""
+    runs: dict[str, list[dict[str, Any]]] = {}
+    for label, seeds in summary.items():
+        runs.setdefault(label.split("@")[0], []).extend(seeds.values())
+    table = {}
+    for algo, rows in runs.items():
+        solved = [r for r in rows if (r["test_greedy_return"] or 0.0) >= SOLVED]
+        froms = [r["solved_from_episode"] for r in solved if r["solved_from_episode"] is not None]
+        endings: dict[str, int] = {}
+        for r in rows:
+            endings[str(r["ending"])] = endings.get(str(r["ending"]), 0) + 1
+        table[algo] = {
+            "runs": len(rows),
+            "solved": len(solved) / len(rows) if rows else 0.0,
+            "endings": endings,
+            "solved_from_episode": float(np.mean(froms)) if froms else None,
+        }
+    return table
+
+
 def plot_family(configs: dict[str, PBMazeConfig], path: Path, title: str, columns: int = 4) -> Path:
     """One picture per layout (both rooms at reset, goal up), named with its booths and steps."""
     rows = -(-len(configs) // columns)
@@ -267,6 +292,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "family_figure": str(family),
         "runs_figure": str(runs_figure),
         "summary": summary,
+        "learners": learner_table(summary),
     }
     return write_results(args, argv, start, f"layouts_{args.split}", figure, data, jobs, command="layouts")
 

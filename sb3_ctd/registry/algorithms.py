@@ -233,6 +233,36 @@ register_algorithm(
     ),
 )
 register_algorithm(
+    "ctdul_st",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL (ST-DRU)",
+        kwargs={"utilization": "dial_st"},
+        description="CTDL, then IQL + DIAL with the straight-through DRU",
+        colour="#3182bd",
+    ),
+)
+register_algorithm(
+    "ctdul_pl",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL (listening)",
+        kwargs={"utilization": "dial_pl"},
+        description="CTDL, then IQL + DIAL with a positive-listening bias on the receiver",
+        colour="#31a354",
+    ),
+)
+register_algorithm(
+    "ctdul_vdn",
+    AlgorithmSpec(
+        CTDUL,
+        "CTDUL (VDN)",
+        kwargs={"utilization": "vdn_dial"},
+        description="CTDL, then value decomposition (VDN) under DIAL",
+        colour="#e6550d",
+    ),
+)
+register_algorithm(
     "obl_dial",
     AlgorithmSpec(
         CTDUL,

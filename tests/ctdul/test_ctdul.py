@@ -147,7 +147,7 @@ def test_ctdul_takes_only_its_documented_parameters():
     params = init_parameters(CTDUL)
     assert "final_learning_rate" not in params and "temperature" not in params and "kwargs" not in params
     assert ":param iql_lambda:" in CTDUL.__doc__ and ":param final_learning_rate:" not in CTDUL.__doc__
-    assert len(params) <= 38  # the API budget (36, and the learned MI and belief): SB3's DQN takes 25
+    assert len(params) <= 39  # the API budget (36; the learned MI, belief, utilization kwargs): DQN takes 25
     names = ("bonus_at_exit", "iql_n_steps", "mirror_exits", "dial_batch_size", "bonus_from_fastest", "dial")
     for removed in names:
         with pytest.raises(TypeError, match=removed):
