@@ -29,6 +29,7 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
         "test_greedy_return",
         "test_sampled_return",
         "ending",
+        "code_carrier",
     }
     assert seed["episodes"] >= 4
     # the table is what the run's files say: its evaluations, and its model replayed on the test goals
@@ -106,12 +107,17 @@ def test_ending_reads_only_the_last_evaluations():
 
 
 def test_the_learner_table_counts_solved_runs_endings_and_solved_from_per_learner():
-    def run(test_return, ending, solved_from):
-        return {"test_greedy_return": test_return, "ending": ending, "solved_from_episode": solved_from}
+    def run(test_return, ending, solved_from, carrier=None):
+        return {
+            "test_greedy_return": test_return,
+            "ending": ending,
+            "solved_from_episode": solved_from,
+            "code_carrier": carrier,
+        }
 
     summary = {
-        "CTDUL@a": {"0": run(1.0, "solved", 5000), "1": run(0.57, "one token understood", None)},
-        "CTDUL@b": {"0": run(0.95, "solved", 7000), "1": run(0.9, "solved", None)},
+        "CTDUL@a": {"0": run(1.0, "solved", 5000, "token"), "1": run(0.57, "one token understood", None)},
+        "CTDUL@b": {"0": run(0.95, "solved", 7000, "timing"), "1": run(0.9, "solved", None, "token")},
         "OBL+DIAL@a": {"0": run(0.14, "no delivery", None), "1": run(None, None, None)},
     }
     table = layouts.learner_table(summary)
@@ -120,6 +126,7 @@ def test_the_learner_table_counts_solved_runs_endings_and_solved_from_per_learne
         "solved": 0.75,  # a test return of 0.9 or more
         "endings": {"solved": 3, "one token understood": 1},
         "solved_from_episode": 6000.0,  # of the solved runs with a solved-from episode
+        "code_carriers": {"token": 2, "timing": 1},
     }
     assert table["OBL+DIAL"]["solved"] == 0.0 and table["OBL+DIAL"]["solved_from_episode"] is None
     assert table["OBL+DIAL"]["endings"] == {"no delivery": 1, "None": 1}  # a run without evaluations

@@ -8,6 +8,7 @@ from sb3_ctd.analysis.mi_error import draw_mi_error, mi_error
 from sb3_ctd.analysis.protocol import (
     PairedPolicy,
     causal_influence,
+    code_carrier,
     cross_play,
     interventions,
     play,
@@ -22,6 +23,7 @@ __all__ = [
     "analyze",
     "belief_error",
     "causal_influence",
+    "code_carrier",
     "cross_play",
     "draw_mi_error",
     "episodes_to_threshold",

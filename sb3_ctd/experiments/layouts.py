@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_ctd.analysis.protocol import code_carrier, interventions
+from sb3_ctd.analysis.report import load_policy
 from sb3_ctd.envs import PBMazeEnv
 from sb3_ctd.envs.render import render_rgb_array
 from sb3_ctd.experiments import plotting, presets
@@ -161,16 +163,28 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
             "test_greedy_return": greedy,
             "test_sampled_return": sampled,
             "ending": ending(rows),
+            "code_carrier": solved_code_carrier(job, greedy),
         }
     return summary
+
+
+def solved_code_carrier(job: TrainJob, test_return: float | None) -> str | None:
+    """What carries a solved run's code (:func:`~sb3_ctd.analysis.protocol.code_carrier`: the
+    token, its timing, both, or none the interventions detect), from its final model's greedy
+    returns under the channel interventions; None for a run that has not solved its layout."""
+    if test_return is None or test_return < SOLVED:
+        return None
+    policy, _ = load_policy(job.out / "model.zip")
+    return code_carrier(interventions(policy, PBMazeConfig.from_dict(job.env_kwargs["config"])))
 
 
 def learner_table(summary: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per algorithm label, over every layout and seed of :func:`summarize`'s ``summary``: the
     number of ``runs``, the fraction ``solved`` (greedy test return at least
     :data:`~sb3_ctd.common.callbacks.SOLVED`), how the runs end (``endings``: a count per
-    :func:`ending`) and the mean ``solved_from_episode`` of the solved runs (None without one):
-    the CTU benchmark's table, one row per utilization learner."""
+    :func:`ending`), the mean ``solved_from_episode`` of the solved runs (None without one) and
+    what carries their codes (``code_carriers``: a count per :func:`solved_code_carrier`): the
+    CTU benchmark's table, one row per utilization learner."""
     runs: dict[str, list[dict[str, Any]]] = {}
     for label, seeds in summary.items():
         runs.setdefault(label.split("@")[0], []).extend(seeds.values())
@@ -181,11 +195,15 @@ def learner_table(summary: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any
         endings: dict[str, int] = {}
         for r in rows:
             endings[str(r["ending"])] = endings.get(str(r["ending"]), 0) + 1
+        carriers: dict[str, int] = {}
+        for r in solved:
+            carriers[str(r.get("code_carrier"))] = carriers.get(str(r.get("code_carrier")), 0) + 1
         table[algo] = {
             "runs": len(rows),
             "solved": len(solved) / len(rows) if rows else 0.0,
             "endings": endings,
             "solved_from_episode": float(np.mean(froms)) if froms else None,
+            "code_carriers": carriers,
         }
     return table
 

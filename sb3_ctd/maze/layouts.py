@@ -8,8 +8,10 @@ checked by :func:`check_layout`: the task can be done within the episode limit t
 functional booth, and a noiseless free booth carries the room's largest MI.
 
 :func:`layouts` is the fixed family: ``"dev"`` (the layouts one may tune on: the mirrored sender
-room, the far-booth layout and generated ones) and ``"test"`` (generated from seeds disjoint from
-the development ones: report on them, never tune on them).
+room, the far-booth layout and generated ones), ``"test"`` (generated from seeds disjoint from
+the development ones: report on them, never tune on them) and ``"fresh"`` (a second held-out
+split, from seeds disjoint from both, kept for reporting once on defaults frozen after the
+test split had been seen).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ LENGTHS = (3, 8)
 NOISES = (0.1, 0.3, 0.5)
 COST = 0.4
 #: The generator's seeds of each split: disjoint, so that no test layout is a development one.
-SPLIT_SEEDS = {"dev": tuple(range(0, 6)), "test": tuple(range(1000, 1008))}
+SPLIT_SEEDS = {"dev": tuple(range(0, 6)), "test": tuple(range(1000, 1008)), "fresh": tuple(range(2000, 2008))}
 SPLITS = tuple(SPLIT_SEEDS)
 
 

@@ -13,12 +13,14 @@ from sb3_ctd.maze.mi import mi_heatmap
 
 
 def test_the_family_is_the_same_on_every_call_and_its_splits_share_nothing():
-    dev, test = layouts("dev"), layouts("test")
-    assert dev == layouts("dev") and test == layouts("test")
-    assert len(dev) >= 8 and len(test) >= 8
+    dev, test, fresh = layouts("dev"), layouts("test"), layouts("fresh")
+    assert dev == layouts("dev") and test == layouts("test") and fresh == layouts("fresh")
+    assert len(dev) >= 8 and len(test) >= 8 and len(fresh) == 8
     assert not set(layout_names("dev")) & set(layout_names("test"))
-    assert not [c for c in test if c in dev]
-    assert len({c.to_dict().__repr__() for c in dev + test}) == len(dev + test)  # no layout twice
+    assert not set(layout_names("fresh")) & (set(layout_names("dev")) | set(layout_names("test")))
+    assert not [c for c in test + fresh if c in dev] and not [c for c in fresh if c in test]
+    every = dev + test + fresh
+    assert len({c.to_dict().__repr__() for c in every}) == len(every)  # no layout twice
     assert layout_names("dev")[:2] == ["mirrored", "far-booth"]
     assert layouts("dev", 3) == dev[:3]
 
