@@ -3,11 +3,14 @@
 A cheap-talk env has two agents, a *sender* and a *receiver* (:data:`AGENTS`, the keys of its
 ``Dict`` observation and the order of its ``MultiDiscrete`` joint action), and a channel: some
 of the sender's actions (:attr:`ChannelProtocol.message_actions`) send a token that, where the
-channel works, the receiver hears in one entry of its flat observation
-(:attr:`ChannelProtocol.token_index`: 0 when nothing is heard, -1 or +1 for the first or second
-message action). The env says so through a ``channel`` attribute holding a
-:class:`ChannelProtocol`; a learner reads that, what the agents observe and the team reward,
-nothing else.
+channel works, the receiver hears in a *token slot* of its flat observation: ``token_width``
+entries from :attr:`ChannelProtocol.token_index`, all 0 when nothing is heard. A one-entry slot
+carries -1 or +1 for the first or second of two message actions (PBMaze); a wider one carries
+the one-hot of the message action sent (MPE's speaker-listener: three words, three entries).
+The env says so through a ``channel`` attribute holding a :class:`ChannelProtocol`; a learner
+reads that, what the agents observe and the team reward, nothing else, and reads tokens through
+its methods (:meth:`ChannelProtocol.heard`, :meth:`~ChannelProtocol.token_ids`,
+:meth:`~ChannelProtocol.with_tokens`), whatever the slot's encoding.
 
 Beyond the channel's shape, an env may offer capabilities, each optional:
 
@@ -29,7 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, overload
 
 import numpy as np
 import torch as th
@@ -142,13 +145,17 @@ class ChannelProtocol:
     """What a cheap-talk env tells the learners (see the module's docstring).
 
     :param n_actions: each agent's number of actions ``(sender, receiver)``.
-    :param message_actions: the sender's two message actions, sending the tokens -1 and +1.
-    :param token_index: the entry of the receiver's flat observation that carries what it hears.
-    :param token_values: the values that entry takes, in the order of the token tables' columns
-        (the first: nothing heard, 0).
+    :param message_actions: the sender's message actions (at least two), the i-th sending the
+        token ``token_values[i + 1]``.
+    :param token_index: the first entry of the receiver's flat observation that carries what it
+        hears (the token slot).
+    :param token_values: what the slot holds, in the order of the token tables' columns (the
+        first: nothing heard, all 0): one float per token for a one-entry slot, else one tuple of
+        ``token_width`` floats per token.
     :param episode_limit: the most steps an episode has.
     :param identity: what makes two envs the same task (compared with ``==``, saved with a
         model, so that a model refuses an env of another task).
+    :param token_width: the token slot's number of entries.
     :param stack: the batch of states of a sequence of the envs' ``simulator_state``.
     :param mi: the exact MI source, where the env offers one.
     :param belief: the exact belief sampler, where the env offers one.
@@ -157,11 +164,12 @@ class ChannelProtocol:
     """
 
     n_actions: tuple[int, int]
-    message_actions: tuple[int, int]
+    message_actions: tuple[int, ...]
     token_index: int
-    token_values: tuple[float, ...]
+    token_values: tuple[Any, ...]
     episode_limit: int
     identity: Any
+    token_width: int = 1
     stack: Callable[[Sequence[Any]], Any] | None = None
     mi: MISource | None = None
     belief: ExactBelief | None = None
@@ -192,9 +200,63 @@ class ChannelProtocol:
             raise ValueError("this env offers no simulator states (ChannelProtocol.stack is None)")
         return self.stack(env.get_attr("simulator_state"))
 
+    def __post_init__(self) -> None:
+        table = self.token_table
+        n_messages = len(self.message_actions)
+        if n_messages < 2 or table.shape != (n_messages + 1, self.token_width):
+            raise ValueError(
+                "a channel needs at least two message actions and a token for each and for silence, "
+                f"each token_width={self.token_width} values; got {n_messages} message actions and "
+                f"the token values {self.token_values!r}"
+            )
+        if np.any(table[0] != 0) or not np.all(np.any(table[1:] != 0, axis=-1)):
+            raise ValueError(f"the first token value is silence (all 0), and no other: {self.token_values!r}")
+
+    @property
+    def token_table(self) -> np.ndarray:
+        """``(n_tokens, token_width)`` float32: what the slot holds for each token (row 0: silence)."""
+        return np.array(self.token_values, dtype=np.float32).reshape(len(self.token_values), -1)
+
+    @property
+    def token_slot(self) -> slice:
+        """The entries of the receiver's flat observation that carry what it hears."""
+        return slice(self.token_index, self.token_index + self.token_width)
+
+    @property
+    def signed(self) -> bool:
+        """Whether the slot is one entry holding -1 or +1 (DIAL then sends one real-valued message
+        whose sign picks the token); otherwise DIAL's message has one entry per message action."""
+        return self.token_width == 1 and len(self.message_actions) == 2
+
     def heard(self, receiver_obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
         """Whether each receiver observation ``(..., obs_dim)`` carries a token, ``(...)`` bool."""
-        return receiver_obs[..., self.token_index] != 0
+        if self.token_width == 1:
+            return receiver_obs[..., self.token_index] != 0
+        return (receiver_obs[..., self.token_slot] != 0).any(-1)
+
+    @overload
+    def token_ids(self, receiver_obs: th.Tensor) -> th.Tensor: ...
+    @overload
+    def token_ids(self, receiver_obs: np.ndarray) -> np.ndarray: ...
+    def token_ids(self, receiver_obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+        """The token each receiver observation ``(..., obs_dim)`` holds, ``(...)`` int64: its row of
+        :attr:`token_table` (0: silence, i + 1: ``message_actions[i]``'s), the nearest where an
+        observation's slot holds a value between tokens (DIAL's real-valued messages)."""
+        if isinstance(receiver_obs, th.Tensor):
+            table = th.as_tensor(self.token_table, dtype=receiver_obs.dtype, device=receiver_obs.device)
+            slot = receiver_obs[..., self.token_slot]
+            return ((slot[..., None, :] - table) ** 2).sum(-1).argmin(-1)
+        slot_np = np.asarray(receiver_obs)[..., self.token_slot]
+        return ((slot_np[..., None, :] - self.token_table) ** 2).sum(-1).argmin(-1).astype(np.int64)
+
+    def with_tokens(self, receiver_obs: np.ndarray, token_ids: np.ndarray) -> np.ndarray:
+        """A copy of the receiver observations ``(..., obs_dim)`` whose slots hold the tokens
+        ``token_ids`` (broadcast against them)."""
+        receiver_obs, token_ids = np.asarray(receiver_obs), np.asarray(token_ids)
+        shape = np.broadcast_shapes(receiver_obs.shape[:-1], token_ids.shape)
+        out = np.broadcast_to(receiver_obs, (*shape, receiver_obs.shape[-1])).copy()
+        out[..., self.token_slot] = self.token_table[token_ids]
+        return out
 
 
 def channel_of(env: Any, needed_by: str = "sb3-ctd", identity: Any = None) -> ChannelProtocol:

@@ -12,13 +12,18 @@ from torch import nn
 
 
 def hints_from_messages(
-    sender_actions: np.ndarray, messages: np.ndarray, message_actions: tuple[int, int]
+    sender_actions: np.ndarray, messages: np.ndarray, message_actions: tuple[int, ...]
 ) -> np.ndarray:
-    """DIAL's discretised message at execution: where the sender's Q-head picks one of its two
-    ``message_actions``, the one sent is the second (token +1) if its real-valued message is > 0,
-    else the first (token -1); other actions stay."""
-    sender_actions = np.asarray(sender_actions)
-    hint = np.where(np.asarray(messages) > 0, message_actions[1], message_actions[0])
+    """DIAL's discretised message at execution: where the sender's Q-head picks one of its
+    ``message_actions``, the one sent is the message's: with two message actions and a
+    real-valued message ``(n,)``, the second (token +1) if it is > 0, else the first (token -1);
+    with a message of one entry per message action ``(n, k)``, that of its largest entry. Other
+    actions stay."""
+    sender_actions, messages = np.asarray(sender_actions), np.asarray(messages)
+    if messages.ndim > sender_actions.ndim:
+        hint = np.asarray(message_actions)[messages.argmax(-1)]
+    else:
+        hint = np.where(messages > 0, message_actions[1], message_actions[0])
     return np.where(np.isin(sender_actions, message_actions), hint, sender_actions)
 
 
@@ -31,7 +36,7 @@ class LSTMStates(NamedTuple):
 
 class CNetOutput(NamedTuple):
     q_values: th.Tensor  # (T, B, n_actions)
-    message: th.Tensor  # (T, B): the real-valued DIAL message
+    message: th.Tensor  # (T, B), or (T, B, k) with k message entries: the real-valued DIAL message
     state: tuple[th.Tensor, th.Tensor]  # LSTM (h, c), each (1, B, hidden)
     features: th.Tensor  # (T, B, lstm_hidden): LSTM outputs, for heads that subclasses add
     mi_q_values: th.Tensor | None = None  # (T, B, n_actions): the MI value head's part, if any
@@ -39,7 +44,8 @@ class CNetOutput(NamedTuple):
 
 class CNet(nn.Module):
     """LSTM on the flat observation, then a two-layer MLP with dueling value/advantage heads
-    (Q-values) and a one-unit message head (used by DIAL).
+    (Q-values) and a message head (used by DIAL) of ``message_dim`` units: one real-valued message
+    for a channel of two tokens, one entry per message action otherwise.
 
     With ``mi_head`` a second dueling head estimates the part of Q that is the MI reward; the
     Q-values are the sum of both heads while ``include_mi`` is set, the task head's alone when
@@ -56,8 +62,10 @@ class CNet(nn.Module):
         lstm_hidden_size: int = 128,
         hidden_size: int = 128,
         mi_head: bool = False,
+        message_dim: int = 1,
     ):
         super().__init__()
+        self.message_dim = int(message_dim)
         self.lstm = nn.LSTM(obs_dim, lstm_hidden_size)
         self.trunk = nn.Sequential(
             nn.Linear(lstm_hidden_size, hidden_size),
@@ -67,7 +75,7 @@ class CNet(nn.Module):
         )
         self.value = nn.Linear(hidden_size, 1)
         self.advantage = nn.Linear(hidden_size, n_actions)
-        self.message = nn.Linear(hidden_size, 1)
+        self.message = nn.Linear(hidden_size, self.message_dim)
         self.mi_head = bool(mi_head)
         self.include_mi = self.mi_head
         if self.mi_head:
@@ -101,12 +109,16 @@ class CNet(nn.Module):
             return self._heads(features, new_state)
         out = self._heads(flat.index_select(0, rows), new_state)
         q_values = flat.new_zeros(len(flat), out.q_values.shape[-1]).index_copy(0, rows, out.q_values)
-        message = flat.new_zeros(len(flat)).index_copy(0, rows, out.message)
+        message = flat.new_zeros(len(flat), *out.message.shape[1:]).index_copy(0, rows, out.message)
         mi_q_values = None
         if out.mi_q_values is not None:
             mi_q_values = th.zeros_like(q_values).index_copy(0, rows, out.mi_q_values).view(*steps.shape, -1)
         return CNetOutput(
-            q_values.view(*steps.shape, -1), message.view(steps.shape), new_state, features, mi_q_values
+            q_values.view(*steps.shape, -1),
+            message.view(*steps.shape, *out.message.shape[1:]),
+            new_state,
+            features,
+            mi_q_values,
         )
 
     def step(self, obs: th.Tensor, state: tuple[th.Tensor, th.Tensor]) -> CNetOutput:
@@ -134,7 +146,8 @@ class CNet(nn.Module):
         advantage = F.linear(hidden, self.advantage.weight, self.advantage.bias)
         value = F.linear(hidden, self.value.weight, self.value.bias)
         q_values = value + advantage - advantage.mean(dim=-1, keepdim=True)
-        message = F.linear(hidden, self.message.weight, self.message.bias).squeeze(-1)
+        message = F.linear(hidden, self.message.weight, self.message.bias)
+        message = message.squeeze(-1) if self.message_dim == 1 else message
         mi_q_values = None
         if self.mi_head:
             mi_advantage = F.linear(hidden, self.mi_advantage.weight, self.mi_advantage.bias)

@@ -35,15 +35,16 @@ class MlpLstmPolicy(BasePolicy):
     :param temperature: the Boltzmann temperature of :meth:`action_probabilities` (the policy's
         distribution, softmax of Q over the temperature).
 
-    :param message_hints: :meth:`predict` chooses the sender's hint by the sign of its message
+    :param message_hints: :meth:`predict` chooses the sender's message action by its message
         (:func:`hints_from_messages`); DIAL learners set it while DIAL is on, and a policy saved
         on its own keeps it.
     :param mi_value_head: each C-Net gets a second dueling head for the MI reward's part of Q
         (trained by the MI-shaping learners on the MI reward alone), so that a learner can drop
         that part at once (:attr:`mi_in_q_values`) instead of waiting for it to decay.
     :param mi_in_q_values: whether the Q-values include the MI head's part (with ``mi_value_head``).
-    :param message_actions: the sender's two message actions (the channel protocol's; None: its
-        last two actions, as in PBMaze and in policies saved before the protocol).
+    :param message_actions: the sender's message actions (the channel protocol's; None: its
+        last two actions, as in PBMaze and in policies saved before the protocol). With two, DIAL's
+        message is one real value; with more, one entry per message action.
     """
 
     def __init__(
@@ -59,7 +60,7 @@ class MlpLstmPolicy(BasePolicy):
         message_hints: bool = False,
         mi_value_head: bool = False,
         mi_in_q_values: bool = True,
-        message_actions: tuple[int, int] | None = None,
+        message_actions: tuple[int, ...] | None = None,
     ):
         super().__init__(
             observation_space,
@@ -82,7 +83,7 @@ class MlpLstmPolicy(BasePolicy):
         n_sender = self.n_actions[0]
         if message_actions is None:
             message_actions = (n_sender - 2, n_sender - 1)
-        self.message_actions = (int(message_actions[0]), int(message_actions[1]))
+        self.message_actions = tuple(int(a) for a in message_actions)
         self.mi_value_head = bool(mi_value_head)
         self.q_net = self._make_networks()
         self.q_net_target = self._make_networks()
@@ -143,6 +144,7 @@ class MlpLstmPolicy(BasePolicy):
                     self.lstm_hidden_size,
                     self.hidden_size,
                     mi_head=self.mi_value_head,
+                    message_dim=1 if len(self.message_actions) == 2 else len(self.message_actions),
                 )
                 for agent, n in zip(AGENTS, self.n_actions)
             }
@@ -262,7 +264,8 @@ class MlpLstmPolicy(BasePolicy):
         state: tuple[np.ndarray, ...] | None = None,
         episode_start: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The sender's real-valued DIAL message ``(n_envs,)`` for these observations."""
+        """The sender's real-valued DIAL message ``(n_envs,)`` (``(n_envs, k)`` with ``k > 2``
+        message actions) for these observations."""
         return self._forward_numpy(observation, state, episode_start)[2]
 
     def _forward_numpy(self, observation, state, episode_start):

@@ -60,20 +60,13 @@ def joint_observations(observations: dict[str, th.Tensor]) -> th.Tensor:
     return th.cat([observations[AGENTS[0]], observations[AGENTS[1]]], dim=-1)
 
 
-def heard_token_indices(receiver_obs: th.Tensor, channel: ChannelProtocol) -> th.Tensor:
-    """The column of :attr:`ChannelProtocol.token_values` that each receiver observation's token
-    entry holds, ``(...)`` long."""
-    values = th.as_tensor(channel.token_values, dtype=receiver_obs.dtype, device=receiver_obs.device)
-    return (receiver_obs[..., channel.token_index, None] == values).float().argmax(-1)
-
-
 def token_model_loss(model: TokenModel, batch: EpisodeBatch, channel: ChannelProtocol) -> th.Tensor:
     """The cross-entropy of the token each stored step's sender action produced, on the steps that
     exist: ``o^2_{t+1}``'s token given ``(o^1_t, o^2_t, a^1_t)``."""
     log_probs = model(joint_observations({a: batch.observations[a][:, :-1] for a in AGENTS}))
     taken = batch.actions[..., 0, None, None].expand(*log_probs.shape[:-2], 1, log_probs.shape[-1])
     log_probs = log_probs.gather(-2, taken).squeeze(-2)  # (B, T, n_tokens)
-    heard = heard_token_indices(batch.observations[AGENTS[1]][:, 1:], channel)
+    heard = channel.token_ids(batch.observations[AGENTS[1]][:, 1:])
     return masked_mean(-log_probs.gather(-1, heard[..., None]).squeeze(-1), batch.mask)
 
 

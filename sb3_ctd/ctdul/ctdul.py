@@ -258,13 +258,16 @@ class CTDUL(CTDL):
             if len(high) and (self.mi_origin is None or high[0] < self.mi_origin):
                 self.mi_origin = int(high[0])
         if self._utilizing and self.listener_bonus > 0:
-            key = self.channel.listener_key
-            assert key is not None  # required
-            if self.listener_counts is None:
-                self.listener_counts = np.zeros(2 * key.n_keys)
-            receiver = th.as_tensor(episode[f"obs/{AGENTS[1]}"])
-            keys = listener_keys(receiver, key(receiver), self.channel.token_index).numpy()
-            np.add.at(self.listener_counts, keys[keys >= 0], 1.0)
+            keys, n_keys = self._listener_keys(th.as_tensor(episode[f"obs/{AGENTS[1]}"]))
+            self.listener_counts = np.zeros(n_keys) if self.listener_counts is None else self.listener_counts
+            np.add.at(self.listener_counts, keys[keys >= 0].numpy(), 1.0)
+
+    def _listener_keys(self, receiver: th.Tensor) -> tuple[th.Tensor, int]:
+        """:func:`listener_keys` of receiver observations ``(..., T + 1, obs_dim)``, and their number."""
+        channel, key = self.channel, self.channel.listener_key
+        assert key is not None  # required
+        n_messages = len(channel.message_actions)
+        return listener_keys(channel.token_ids(receiver), key(receiver), n_messages), n_messages * key.n_keys
 
     def _on_episodes_finished(self, n_finished: int) -> None:
         super()._on_episodes_finished(n_finished)
@@ -362,10 +365,7 @@ class CTDUL(CTDL):
             limit = self.channel.episode_limit
             bonus = one_shot_bonuses(first_steps(high), self.delivery_bonus, limit, origin)
         if agent_index == 1 and self.listener_counts is not None:  # the receiver's targets only
-            key = self.channel.listener_key
-            assert key is not None  # required
-            receiver = batch.observations[AGENTS[1]]
-            keys = listener_keys(receiver, key(receiver), self.channel.token_index)
+            keys = self._listener_keys(batch.observations[AGENTS[1]])[0]
             counts = th.as_tensor(self.listener_counts, dtype=th.float32, device=keys.device)
             bonus = bonus + listener_bonuses(keys, counts, self.listener_bonus) * batch.mask
         return bonus

@@ -23,21 +23,21 @@ def one_shot_bonuses(first: th.Tensor, bonus: float, episode_limit: int, origin:
     return bonus * first * left
 
 
-def listener_keys(receiver_obs: th.Tensor, cells: th.Tensor, token_index: int) -> th.Tensor:
+def listener_keys(token_ids: th.Tensor, cells: th.Tensor, n_messages: int) -> th.Tensor:
     """``(..., T)`` long: for each step ``t``, the pair (the last token the receiver has been
-    shown up to ``o_{t+1}``, its key in ``o_{t+1}``) as ``2 * key + (token > 0)``; -1 on the
-    steps before any token was heard.
+    shown up to ``o_{t+1}``, its key in ``o_{t+1}``) as ``n_messages * key + token - 1``; -1 on
+    the steps before any token was heard.
 
-    :param receiver_obs: ``(..., T + 1, obs_dim)`` receiver observations.
+    :param token_ids: ``(..., T + 1)`` the tokens of the receiver's observations (the channel
+        protocol's :meth:`~sb3_ctd.channel.protocol.ChannelProtocol.token_ids`: 0 for silence).
     :param cells: ``(..., T + 1)`` their keys (the channel protocol's ``listener_key``: on PBMaze
         the receiver's cell).
-    :param token_index: the observations' token entry.
+    :param n_messages: the number of tokens other than silence.
     """
-    tokens = receiver_obs[..., token_index]
-    steps = th.arange(tokens.shape[-1], device=tokens.device).expand_as(tokens)
-    last = th.cummax(th.where(tokens != 0, steps, 0), dim=-1).values
-    heard = tokens.gather(-1, last)[..., 1:]
-    keys = 2 * cells[..., 1:] + (heard > 0).long()
+    steps = th.arange(token_ids.shape[-1], device=token_ids.device).expand_as(token_ids)
+    last = th.cummax(th.where(token_ids != 0, steps, 0), dim=-1).values
+    heard = token_ids.gather(-1, last)[..., 1:]
+    keys = n_messages * cells[..., 1:] + heard - 1
     return th.where(heard != 0, keys, -1)
 
 

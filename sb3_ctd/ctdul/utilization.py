@@ -205,7 +205,8 @@ def positive_listening_loss(
     if not bool(heard.any()):
         return None
     with th.no_grad():
-        silenced = with_live_tokens(receiver, heard, th.zeros_like(receiver[:, 1:, 0]), channel.token_index)
+        silence = th.zeros_like(receiver[:, 1:, channel.token_slot])
+        silenced = with_live_tokens(receiver, heard, silence, channel.token_slot)
         q_silent = model._unroll(batch, AGENTS[1], silenced).q_values
     after = (th.cumsum(th.cat([th.zeros_like(heard[:, :1]), heard], 1).int(), 1) > 0)[:, :-1] & batch.mask
     policy = th.softmax(q_values[:, :-1] / temperature, -1)

@@ -9,7 +9,9 @@ sender's live message through the DRU, ``2 * sigmoid(scale * m + N(0, sigma)) - 
 the token's range): the receiver's TD error then trains the sender's message head through that
 input, and only through those steps. At execution the message is discretised: where the
 sender's Q-head picks a message action, the one sent is the second (token +1) if ``m > 0``, else
-the first (token -1).
+the first (token -1). A channel of more than two tokens (one entry per message action) has a
+message of as many entries, fed as the tokens weighted by ``softmax(scale * m + noise)`` and
+discretised to the largest entry's message action.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.save_util import save_to_pkl
 
-from sb3_ctd.channel.protocol import AGENTS
+from sb3_ctd.channel.protocol import AGENTS, ChannelProtocol
 from sb3_ctd.common.buffers import EpisodeBatch, EpisodeReplayBuffer
 from sb3_ctd.common.cnet import CNetOutput, hints_from_messages
 from sb3_ctd.common.q_learning import RecurrentQAlgorithm
@@ -57,15 +59,40 @@ def dru(
     return soft + (hard - soft).detach()
 
 
-def with_live_tokens(
-    receiver_obs: th.Tensor, heard: th.Tensor, tokens: th.Tensor, token_index: int
+def categorical_dru(
+    messages: th.Tensor, sigma: float, scale: float = 1.0, straight_through: bool = False
 ) -> th.Tensor:
-    """The receiver's observations ``(B, T + 1, d)`` whose token (entry ``token_index``) at step
-    t + 1 is ``tokens[:, t]`` wherever ``heard[:, t]``, differentiably; other entries unchanged."""
-    stored = receiver_obs[:, 1:, token_index]
-    live = th.where(heard, tokens, stored)
-    token = th.cat([receiver_obs[:, :1, token_index], live], dim=1).unsqueeze(-1)
-    return th.cat([receiver_obs[..., :token_index], token, receiver_obs[..., token_index + 1 :]], dim=-1)
+    """:func:`dru` for a message of one entry per message action ``(..., k)``, in training:
+    ``softmax(scale m + noise)``, the weights of the tokens the receiver is fed; with
+    ``straight_through``, the one-hot of the largest, with the softmax's gradient."""
+    noise = th.randn_like(messages) * sigma if sigma else 0.0
+    weights = th.softmax(scale * messages + noise, dim=-1)
+    if not straight_through:
+        return weights
+    hard = th.nn.functional.one_hot(weights.argmax(-1), weights.shape[-1]).to(weights.dtype)
+    return weights + (hard - weights).detach()
+
+
+def live_tokens(
+    messages: th.Tensor, channel: ChannelProtocol, sigma: float, scale: float, straight_through: bool = False
+) -> th.Tensor:
+    """What DIAL's update feeds the receiver in the token slot for the sender's messages, ``(B, T,
+    token_width)``: the DRU of a real-valued message (two tokens, -1 and +1), or the token
+    vectors weighted by :func:`categorical_dru` (one message entry per message action)."""
+    if messages.dim() == 2:
+        return dru(messages, sigma, scale, straight_through=straight_through).unsqueeze(-1)
+    table = th.as_tensor(channel.token_table[1:], dtype=messages.dtype, device=messages.device)
+    return categorical_dru(messages, sigma, scale, straight_through) @ table
+
+
+def with_live_tokens(receiver_obs: th.Tensor, heard: th.Tensor, tokens: th.Tensor, slot: slice) -> th.Tensor:
+    """The receiver's observations ``(B, T + 1, d)`` whose token slot (entries ``slot``) at step
+    t + 1 is ``tokens[:, t]`` ``(B, T, width)`` wherever ``heard[:, t]``, differentiably; other
+    entries unchanged."""
+    stored = receiver_obs[:, 1:, slot]
+    live = th.where(heard.unsqueeze(-1), tokens, stored)
+    values = th.cat([receiver_obs[:, :1, slot], live], dim=1)
+    return th.cat([receiver_obs[..., : slot.start], values, receiver_obs[..., slot.stop :]], dim=-1)
 
 
 class DIALPart:
@@ -123,12 +150,12 @@ class DIALPart:
         after every step it heard one."""
         model, channel = self.model, self.model.channel
         sender = model._unroll(batch, AGENTS[0])
-        tokens = dru(
-            sender.message[:, :-1], self.dru_sigma, self.message_scale, straight_through=self.straight_through
+        tokens = live_tokens(
+            sender.message[:, :-1], channel, self.dru_sigma, self.message_scale, self.straight_through
         )
         receiver = batch.observations[AGENTS[1]]
         heard = channel.heard(receiver[:, 1:]) & batch.mask
-        observations = with_live_tokens(receiver, heard, tokens, channel.token_index)
+        observations = with_live_tokens(receiver, heard, tokens, channel.token_slot)
         return {AGENTS[0]: sender, AGENTS[1]: model._unroll(batch, AGENTS[1], observations)}
 
     def losses(self, td_losses: TDLosses | None = None) -> dict[str, th.Tensor]:

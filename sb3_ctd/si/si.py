@@ -98,9 +98,8 @@ class SI(IQL):
         """The influence reward of each env's step (0 on the step that ends its episode)."""
         n = len(infos)
         channel = self.channel
-        values = np.array(channel.token_values, dtype=np.float32)
-        variants = np.repeat(receiver_next[:, None], len(values), axis=1)  # (n, K, d)
-        variants[..., channel.token_index] = values
+        values = channel.token_table
+        variants = channel.with_tokens(receiver_next[:, None], np.arange(len(values)))  # (n, K, d)
         # the receiver's (h, c), each row once per token
         state = cast(
             tuple[th.Tensor, th.Tensor],
@@ -111,8 +110,7 @@ class SI(IQL):
             q_receiver = cast(CNet, self.policy.q_net[AGENTS[1]]).step(obs, state).q_values
             receiver_probs = self.policy.probabilities(q_receiver).view(n, len(values), -1)
             sender_probs = self.policy.probabilities(context.q_values[AGENTS[0]])
-        heard = receiver_next[:, channel.token_index]
-        actual = np.abs(heard[:, None] - values[None, :]).argmin(-1)
+        actual = channel.token_ids(receiver_next)
         reward = influence_reward(
             receiver_probs.cpu().numpy(), sender_probs.cpu().numpy(), self._token_tables, actual
         )

@@ -28,7 +28,6 @@ from sb3_ctd.channel.information import mutual_information_torch
 from sb3_ctd.common.buffers import EpisodeBatch
 from sb3_ctd.ctdl.learned_mi import (
     TokenModel,
-    heard_token_indices,
     learned_tables_and_mi,
     token_model_loss,
 )
@@ -52,7 +51,7 @@ def corridors(n: int = 4) -> DummyVecEnv:
 def test_heard_tokens_are_the_columns_of_the_token_values():
     env = CorridorEnv()
     obs = th.tensor([[0.3, 0.0], [0.3, -1.0], [0.0, 1.0]])
-    assert heard_token_indices(obs, env.channel).tolist() == [0, 1, 2]
+    assert env.channel.token_ids(obs).tolist() == [0, 1, 2]
 
 
 def test_the_token_model_gives_one_distribution_per_sender_action():
@@ -130,7 +129,7 @@ def test_the_loss_is_the_cross_entropy_of_the_heard_token():
     expected, count = 0.0, 0
     for b in range(batch.actions.shape[0]):
         for t in range(int(batch.lengths[b])):
-            token = int(heard_token_indices(batch.observations["receiver"][b, t + 1], model.channel))
+            token = int(model.channel.token_ids(batch.observations["receiver"][b, t + 1]))
             expected -= float(log_probs[b, t, batch.actions[b, t, 0], token])
             count += 1
     assert loss.item() == pytest.approx(expected / count, rel=1e-5)

@@ -31,22 +31,17 @@ def test_first_steps():
     assert first_steps(flags).tolist() == [[0, 1, 0, 0], [0, 0, 0, 0]]
 
 
-def _receiver_obs(n_cells: int, cells: list[int], tokens: list[int]) -> th.Tensor:
-    obs = th.zeros(len(cells), 3 * n_cells + 1)
-    obs[th.arange(len(cells)), 2 * n_cells + th.tensor(cells)] = 1.0
-    obs[:, -1] = th.tensor(tokens, dtype=th.float32)
-    return obs
-
-
 def test_listener_keys_pair_the_last_heard_token_with_the_cell():
-    obs = _receiver_obs(4, cells=[0, 1, 1, 2, 3, 3], tokens=[0, 0, 1, 0, -1, 0])
+    tokens = th.tensor([0, 0, 2, 0, 1, 0])  # token ids: 0 silence, 1 the token -1, 2 the token +1
     # o_1: no token yet; o_2: +1 on cell 1; o_3: +1 remembered on cell 2; o_4, o_5: -1 on cell 3
     cells = th.tensor([0, 1, 1, 2, 3, 3])
-    assert listener_keys(obs, cells, -1).tolist() == [-1, 3, 5, 6, 6]
-    assert listener_keys(th.stack([obs, obs]), th.stack([cells, cells]), -1).shape == (2, 5)  # batch-first
+    assert listener_keys(tokens, cells, 2).tolist() == [-1, 3, 5, 6, 6]
+    batched = listener_keys(th.stack([tokens, tokens]), th.stack([cells, cells]), 2)
+    assert batched.shape == (2, 5)  # batch-first
+    assert listener_keys(tokens, cells, 3).tolist() == [-1, 4, 7, 9, 9]  # three words: 3 keys per cell
     counts = th.zeros(8)
     counts[3], counts[6] = 4.0, 100.0
-    paid = listener_bonuses(listener_keys(obs, cells, -1), counts, 0.1)
+    paid = listener_bonuses(listener_keys(tokens, cells, 2), counts, 0.1)
     th.testing.assert_close(paid, th.tensor([0.0, 0.05, 0.1, 0.01, 0.01]))  # 0.1 / sqrt(max(N, 1))
 
 

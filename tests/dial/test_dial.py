@@ -10,8 +10,9 @@ import torch as th
 from helpers import QUICK_DIAL, on_booths, spbmaze
 
 from sb3_ctd import DIAL
+from sb3_ctd.channel.protocol import ChannelProtocol
 from sb3_ctd.common.cnet import hints_from_messages
-from sb3_ctd.dial.dial import dru, with_live_tokens
+from sb3_ctd.dial.dial import dru, live_tokens, with_live_tokens
 
 
 def filled_dial(steps: int = 400, **kwargs) -> DIAL:
@@ -49,11 +50,39 @@ def test_live_tokens_replace_exactly_the_step_after_each_delivery():
     obs[0, 2, -1] = 1.0  # the stored token after step 1
     delivered = th.tensor([[False, True, False]])
     live = th.tensor([[0.3, -0.7, 0.9]], requires_grad=True)
-    out = with_live_tokens(obs, delivered, live, token_index=2)
+    out = with_live_tokens(obs, delivered, live.unsqueeze(-1), slice(2, 3))
     assert out[0, :, -1].tolist() == pytest.approx([0.0, 0.0, -0.7, 0.0])
     assert th.equal(out[..., :-1], obs[..., :-1])
     out[0, :, -1].sum().backward()
     assert live.grad.tolist() == [[0.0, 1.0, 0.0]]
+
+
+def test_a_wider_token_slot_is_replaced_whole_and_a_k_word_message_weights_the_tokens():
+    channel = ChannelProtocol(
+        n_actions=(3, 5),
+        message_actions=(0, 1, 2),
+        token_index=1,
+        token_values=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)),
+        episode_limit=5,
+        identity="three words",
+        token_width=3,
+    )
+    obs = th.zeros(1, 3, 5)
+    obs[0, :, 0] = 7.0  # an entry before the slot and one after it stay
+    obs[0, :, 4] = -7.0
+    obs[0, 2, 3] = 1.0  # stored: the third word heard after step 1
+    messages = th.tensor([[[5.0, 0.0, 0.0], [0.0, 0.0, 5.0]]], requires_grad=True)
+    tokens = live_tokens(messages, channel, sigma=0.0, scale=1.0)
+    th.testing.assert_close(tokens, th.softmax(messages, -1))  # one-hot tokens: the weights
+    out = with_live_tokens(obs, th.tensor([[False, True]]), tokens, channel.token_slot)
+    th.testing.assert_close(out[0, 2, 1:4], th.softmax(messages[0, 1], -1))
+    assert out[0, 1, 1:4].tolist() == [0.0, 0.0, 0.0] and th.equal(out[..., [0, 4]], obs[..., [0, 4]])
+    hard = live_tokens(messages, channel, sigma=0.0, scale=1.0, straight_through=True)
+    assert hard.tolist() == [[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]]
+    hard[0, 1, 2].backward()
+    assert messages.grad.abs().sum() > 0  # the softmax's gradient
+    actions = hints_from_messages(np.array([0, 2, 1]), messages.detach().numpy()[0][[0, 1, 1]], (0, 1, 2))
+    assert actions.tolist() == [0, 2, 2]  # each message action becomes its message's largest entry
 
 
 def test_dru_in_training_and_at_execution():
