@@ -18,6 +18,9 @@ Beyond the channel's shape, an env may offer capabilities, each optional:
 - ``belief`` (:class:`ExactBelief`): an exact belief sampler with a simulator of batches of
   states, for OBL's fictitious steps, and the partner's private part of a state as an index, for
   a learned belief;
+- ``simulator`` (:class:`Simulator`): a batched copy of the env's dynamics, from which
+  :class:`~sb3_ctd.channel.pseudo_env.PseudoEnvMI` computes the MI of any state by stepping each
+  sender action (the paper's pseudo-environment), for an env without an exact ``mi``;
 - ``global_state`` (:class:`GlobalState`): a global state vector, for centralised learners;
 - ``listener_key`` (:class:`ListenerKey`): a key of the receiver's observation (its position),
   for count-based bonuses.
@@ -109,6 +112,36 @@ class ExactBelief(Protocol):
         ...
 
 
+class Simulator(Protocol):
+    """A batched copy of the env's dynamics over its states.
+
+    A step's chance is given, not drawn: ``uniforms``, one value in [0, 1) per row, is all the
+    randomness of the step (a deterministic env ignores it). :attr:`chance_points` stratified
+    values ``(j + 0.5) / chance_points`` then integrate the step's chance exactly (or, where no
+    such count exists, to the accuracy the env documents).
+    """
+
+    @property
+    def chance_points(self) -> int:
+        """How many stratified uniforms integrate one step's chance (1: deterministic)."""
+        ...
+
+    def take(self, states: Any, rows: np.ndarray) -> Any:
+        """The batch of the rows ``rows`` (int, repeats allowed) of ``states``."""
+        ...
+
+    def step(
+        self, states: Any, sender_actions: np.ndarray, receiver_actions: np.ndarray, uniforms: np.ndarray
+    ) -> tuple[Any, np.ndarray, np.ndarray]:
+        """Each state stepped with its joint action and chance: ``(next states, rewards (n,),
+        episode ends (n,))``."""
+        ...
+
+    def observe(self, states: Any, agent_index: int) -> np.ndarray:
+        """Agent ``agent_index``'s observation of each state, ``(n, obs_dim)`` float32."""
+        ...
+
+
 class GlobalState(Protocol):
     """The global state vector of a batch of states."""
 
@@ -157,8 +190,9 @@ class ChannelProtocol:
         model, so that a model refuses an env of another task).
     :param token_width: the token slot's number of entries.
     :param stack: the batch of states of a sequence of the envs' ``simulator_state``.
-    :param mi: the exact MI source, where the env offers one.
+    :param mi: the MI source, where the env offers one (exact, or the pseudo-environment's).
     :param belief: the exact belief sampler, where the env offers one.
+    :param simulator: the batched dynamics, where the env offers them.
     :param global_state: the global state, where the env offers one.
     :param listener_key: a key of the receiver's observation, where the env offers one.
     """
@@ -173,6 +207,7 @@ class ChannelProtocol:
     stack: Callable[[Sequence[Any]], Any] | None = None
     mi: MISource | None = None
     belief: ExactBelief | None = None
+    simulator: Simulator | None = None
     global_state: GlobalState | None = None
     listener_key: ListenerKey | None = None
 
@@ -181,7 +216,7 @@ class ChannelProtocol:
     @property
     def capabilities(self) -> tuple[str, ...]:
         """The names of the capabilities this env offers."""
-        names = ("mi", "belief", "global_state", "listener_key")
+        names = ("mi", "belief", "simulator", "global_state", "listener_key")
         return tuple(name for name in names if getattr(self, name) is not None)
 
     def require(self, needed_by: str, *names: str) -> None:

@@ -251,7 +251,13 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
             )
         # saved with the model: the protocol's shape, without the env's capabilities
         self.channel_shape = dataclasses.replace(
-            self.channel, stack=None, mi=None, belief=None, global_state=None, listener_key=None
+            self.channel,
+            stack=None,
+            mi=None,
+            belief=None,
+            simulator=None,
+            global_state=None,
+            listener_key=None,
         )
         self._complete_policy_kwargs()
         # Space.shape is Optional; the agents' spaces have one
@@ -311,7 +317,10 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         # per-episode state: every learn() starts fresh episodes; the channel is the env's
         return [
             *super()._excluded_save_params(),
-            "channel", "_collector", "_lstm_states", "_held_exploration",
+            "channel",
+            "_collector",
+            "_lstm_states",
+            "_held_exploration",
             "_env_states_batch",
         ]
 
@@ -369,4 +378,3 @@ class RecurrentMultiAgentAlgorithm(EpisodeRolloutAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         for name, values in logs.items():
             self.logger.record(f"train/{name}", float(np.mean(values)))
-

@@ -1,6 +1,6 @@
 """PBMaze's side of the channel protocol (:mod:`sb3_ctd.channel.protocol`): its layout described
-once, and its capabilities (exact MI, exact pi_0 belief with its HMM, global state, the
-receiver's cell as a key), over batches of the maze's states.
+once, and its capabilities (exact MI, exact pi_0 belief with its HMM, the batched simulator,
+global state, the receiver's cell as a key), over batches of the maze's states.
 
 A PBMaze env's ``simulator_state`` is ``(maze, state)``: the maze of its episode (its decoy
 layout, redrawn each episode with ``reinit_decoys``) and its :class:`MazeState`. A batch
@@ -12,6 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from fractions import Fraction
+from math import lcm
 from typing import Any
 
 import numpy as np
@@ -131,6 +133,52 @@ class PBMazeBeliefTracker:
 
 
 @dataclass(frozen=True)
+class PBMazeSimulator:
+    """PBMaze's dynamics over batches of its states (:meth:`Maze.step`): a step's only chance is
+    whether a live hint is delivered, ``uniform < 1 - noise``, so :attr:`chance_points`, the
+    least common denominator of the booths' delivery probabilities (each read as a fraction of
+    denominator at most 10 000), integrates it exactly."""
+
+    maze: Maze
+
+    @property
+    def chance_points(self) -> int:
+        deliver = (Fraction(1.0 - b.noise).limit_denominator(10_000) for b in self.maze.config.booths)
+        return lcm(1, *(fraction.denominator for fraction in deliver))
+
+    def take(self, states: PBMazeStates, rows: np.ndarray) -> PBMazeStates:
+        rows = np.asarray(rows, dtype=np.int64)
+        groups = tuple(
+            (maze, np.flatnonzero(np.isin(rows, group))) for maze, group in states.groups
+        )
+        return PBMazeStates(_rows(states.state, rows), tuple(g for g in groups if len(g[1])))
+
+    def step(
+        self,
+        states: PBMazeStates,
+        sender_actions: np.ndarray,
+        receiver_actions: np.ndarray,
+        uniforms: np.ndarray,
+    ) -> tuple[PBMazeStates, np.ndarray, np.ndarray]:
+        results: dict[int, Any] = {}
+
+        def step(maze: Maze, state: MazeState, rows: np.ndarray) -> MazeState:
+            result = maze.step(state, sender_actions[rows], receiver_actions[rows], uniforms[rows])
+            results[id(maze)] = result
+            return result.state
+
+        next_states = states.map(step)
+        rewards = states.values(lambda m, s, _: results[id(m)].reward)
+        ends = states.values(lambda m, s, _: results[id(m)].terminated | results[id(m)].truncated)
+        return next_states, rewards, ends
+
+    def observe(self, states: PBMazeStates, agent_index: int) -> np.ndarray:
+        if agent_index == 0:
+            return states.values(lambda m, s, _: m.sender_observation(s.sender, s.goal))
+        return states.values(lambda m, s, _: m.receiver_observation(s.receiver, s.token))
+
+
+@dataclass(frozen=True)
 class PBMazeBelief:
     """The exact pi_0 belief of PBMaze and its simulator (:meth:`Maze.step`).
 
@@ -155,9 +203,7 @@ class PBMazeBelief:
         return PBMazeBeliefTracker(self.maze, n_envs)
 
     def observe(self, states: PBMazeStates, agent_index: int) -> np.ndarray:
-        if agent_index == 0:
-            return states.values(lambda m, s, _: m.sender_observation(s.sender, s.goal))
-        return states.values(lambda m, s, _: m.receiver_observation(s.receiver, s.token))
+        return PBMazeSimulator(self.maze).observe(states, agent_index)
 
     def step(
         self,
@@ -167,17 +213,7 @@ class PBMazeBelief:
         rng: np.random.Generator,
     ) -> tuple[PBMazeStates, np.ndarray, np.ndarray]:
         uniforms = rng.random(len(states.state.t))
-        results: dict[int, Any] = {}
-
-        def step(maze: Maze, state: MazeState, rows: np.ndarray) -> MazeState:
-            result = maze.step(state, sender_actions[rows], receiver_actions[rows], uniforms[rows])
-            results[id(maze)] = result
-            return result.state
-
-        next_states = states.map(step)
-        rewards = states.values(lambda m, s, _: results[id(m)].reward)
-        ends = states.values(lambda m, s, _: results[id(m)].terminated | results[id(m)].truncated)
-        return next_states, rewards, ends
+        return PBMazeSimulator(self.maze).step(states, sender_actions, receiver_actions, uniforms)
 
     def n_private(self, agent_index: int) -> int:
         if agent_index == 0:
@@ -268,6 +304,7 @@ def pbmaze_channel(maze: Maze) -> ChannelProtocol:
         stack=stack_states,
         mi=PBMazeMI(),
         belief=PBMazeBelief(maze),
+        simulator=PBMazeSimulator(maze),
         global_state=PBMazeGlobalState(maze),
         listener_key=PBMazeListenerKey(maze.n_receiver_cells),
     )
