@@ -1,6 +1,7 @@
 """sb3-ctd: cheap talk discovery and utilization (Lo et al., ICLR 2023) for Stable-Baselines3.
 
-Importing the package registers ``sb3_ctd/SPBMaze-v0``, ``sb3_ctd/MPBMaze-v0`` and ``sb3_ctd/PBMaze-v0``.
+Importing the package registers ``sb3_ctd/SPBMaze-v0``, ``sb3_ctd/MPBMaze-v0``, ``sb3_ctd/PBMaze-v0``
+and ``sb3_ctd/SpeakerListenerZone-v0`` (MPE's speaker-listener with a reception zone; the ``mpe`` extra).
 """
 
 import gymnasium as gym
@@ -34,6 +35,7 @@ def _register() -> None:
         "sb3_ctd/SPBMaze-v0": "sb3_ctd.envs.pbmaze:make_spbmaze",
         "sb3_ctd/MPBMaze-v0": "sb3_ctd.envs.pbmaze:make_mpbmaze",
         "sb3_ctd/PBMaze-v0": "sb3_ctd.envs.pbmaze:PBMazeEnv",
+        "sb3_ctd/SpeakerListenerZone-v0": "sb3_ctd.envs.speaker_listener_zone:SpeakerListenerZoneEnv",
     }
     for env_id, entry_point in specs.items():
         if env_id not in gym.registry:

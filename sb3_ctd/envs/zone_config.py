@@ -1,0 +1,74 @@
+"""The speaker-listener zone env's configuration: the reception zone and the episode length, and
+who hears what (:func:`in_zone`), shared by the env and its channel."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+SPEAKER, LISTENER = "speaker_0", "listener_0"
+#: The words the speaker can say (its actions) and the listener's moves (no-op, left, right, down, up).
+N_WORDS, N_MOVES = 3, 5
+#: The listener's observation: velocity (2), the landmarks relative to it (3 x 2), the word (3).
+LISTENER_OBS_DIM, COMM_INDEX = 11, 8
+
+
+@dataclass(frozen=True)
+class ZoneConfig:
+    """The reception zone and the episode length.
+
+    :param relay_landmark: the landmark (0-2) the relay point is anchored to, or None for a fixed
+        point of the arena.
+    :param relay_offset: the relay point relative to that landmark (or the fixed point).
+    :param radius: the zone's radius around the relay point (the arena is ``[-1, 1]^2``).
+    :param max_cycles: steps per episode (mpe2's ``max_cycles``).
+    """
+
+    relay_landmark: int | None = 0
+    relay_offset: tuple[float, float] = (0.0, 0.0)
+    radius: float = 0.3
+    max_cycles: int = 25
+
+    def __post_init__(self) -> None:
+        if self.relay_landmark is not None and (
+            isinstance(self.relay_landmark, bool) or self.relay_landmark not in (0, 1, 2)
+        ):
+            raise ValueError(f"relay_landmark must be 0, 1, 2 or None, got {self.relay_landmark!r}")
+        offset = tuple(self.relay_offset)
+        if len(offset) != 2 or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in offset):
+            raise ValueError(f"relay_offset must be two finite numbers, got {self.relay_offset!r}")
+        object.__setattr__(self, "relay_offset", (float(offset[0]), float(offset[1])))
+        if not (isinstance(self.radius, (int, float)) and math.isfinite(self.radius) and self.radius > 0):
+            raise ValueError(f"radius must be a finite number > 0, got {self.radius!r}")
+        if isinstance(self.max_cycles, bool) or not isinstance(self.max_cycles, int) or self.max_cycles < 1:
+            raise ValueError(f"max_cycles must be an int >= 1, got {self.max_cycles!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as plain values (JSON-able)."""
+        data = asdict(self)
+        data["relay_offset"] = list(self.relay_offset)
+        return data
+
+    def difference(self, other: Any) -> str:
+        """What differs from ``other``, for the channel protocol's one-line refusal."""
+        if not isinstance(other, ZoneConfig):
+            return f"{self!r} != {other!r}"
+        mine, theirs = self.to_dict(), other.to_dict()
+        return ", ".join(f"{k}: {mine[k]!r} != {theirs[k]!r}" for k in mine if mine[k] != theirs[k])
+
+
+def relay_points(config: ZoneConfig, landmarks: np.ndarray) -> np.ndarray:
+    """``(..., 2)``: the relay point of each world, given its landmarks ``(..., 3, 2)``."""
+    offset = np.asarray(config.relay_offset)
+    if config.relay_landmark is None:
+        return np.broadcast_to(offset, landmarks.shape[:-2] + (2,)).copy()
+    return landmarks[..., config.relay_landmark, :] + offset
+
+
+def in_zone(config: ZoneConfig, listener_pos: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
+    """``(...)`` bool: whether the listener at ``listener_pos`` ``(..., 2)`` hears the speaker."""
+    distance = np.linalg.norm(listener_pos - relay_points(config, landmarks), axis=-1)
+    return np.asarray(distance <= config.radius)
