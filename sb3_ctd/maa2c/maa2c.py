@@ -143,10 +143,11 @@ class MAA2C(GlobalStateAlgorithm):
         if self.num_timesteps < self.learning_starts:
             mu = np.broadcast_to(1.0 / n_actions, context.actions.shape)
         else:
-            probs = np.stack(
-                [self.policy.probabilities(context.q_values[a]).cpu().numpy() for a in AGENTS], 1
-            )
-            taken = np.take_along_axis(probs, context.actions[..., None], -1)[..., 0]
+            # per agent: the agents may have different numbers of actions
+            probs = [self.policy.probabilities(context.q_values[a]).cpu().numpy() for a in AGENTS]
+            actions = context.actions
+            chosen = [np.take_along_axis(p, actions[:, k, None], -1)[:, 0] for k, p in enumerate(probs)]
+            taken = np.stack(chosen, 1)
             epsilon = self.exploration_rate
             mu = (1.0 - epsilon) * taken + epsilon / n_actions
         return {**super()._pre_step_extras(context), "behaviour_log_prob": np.log(mu).astype(np.float32)}
