@@ -64,6 +64,13 @@ class EpisodeCallback(BaseCallback):
         raise NotImplementedError
 
 
+def eval_summary(metrics: dict[str, Any]) -> str:
+    """An evaluation in a few words: its greedy return, the sender's steps to a booth (on PBMaze)
+    and the fraction of steps with the channel live."""
+    booth = f"steps to booth {metrics['steps_to_booth']:.2f}, " if "steps_to_booth" in metrics else ""
+    return f"return {metrics['mean_return']:.3f}, {booth}live {metrics['channel_live_fraction']:.2f}"
+
+
 class CTDEvalCallback(EpisodeCallback):
     """Evaluates the model every ``eval_freq`` finished training episodes with
     :func:`~sb3_ctd.common.evaluation.evaluate`.
@@ -140,11 +147,7 @@ class CTDEvalCallback(EpisodeCallback):
             }
             _append_csv_row(self.log_path, row)
         if self.verbose >= 1:
-            print(
-                f"Eval at {self.n_episodes} episodes: return {metrics['mean_return']:.3f}, "
-                f"steps to booth {metrics['steps_to_booth']:.2f}, "
-                f"channel live {metrics['channel_live_fraction']:.2f}"
-            )
+            print(f"Eval at {self.n_episodes} episodes: {eval_summary(metrics)}")
         return True if self.callback_after_eval is None else self.callback_after_eval.on_step()
 
 
@@ -322,10 +325,7 @@ class ProgressLogCallback(EpisodeCallback):
             parts[0] += f", {self.n_episodes} episodes"
         metrics = self.evaluator.last_metrics if self.evaluator is not None else None
         if metrics is not None:
-            parts.append(
-                f"eval: return {metrics['mean_return']:.3f}, steps to booth {metrics['steps_to_booth']:.2f}, "
-                f"live {metrics['channel_live_fraction']:.2f}"
-            )
+            parts.append(f"eval: {eval_summary(metrics)}")
         session = time.perf_counter() - self._start
         rate = (done - self._done_at_start) / session if session > 0 else 0.0
         eta = format_duration((total - done) / rate) if rate > 0 and done < total else "-"

@@ -17,7 +17,8 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_ctd.envs.pbmaze import maze_config
+from sb3_ctd.common.channel_evaluation import evaluate_channel
+from sb3_ctd.envs.pbmaze import is_pbmaze, maze_config
 from sb3_ctd.maze.core import ACTION_NAMES, ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze
 
 
@@ -111,6 +112,8 @@ def evaluate(
     if n_eval_episodes < 1:
         raise ValueError(f"n_eval_episodes must be >= 1, got {n_eval_episodes}")
     vec_env = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: env])
+    if not is_pbmaze(vec_env):  # another cheap-talk env: the metrics every env has
+        return evaluate_channel(model, vec_env, n_eval_episodes, deterministic, seed)
     config = maze_config(vec_env, "evaluation")
     if isinstance(model, BaseAlgorithm):
         check_for_correct_spaces(vec_env, model.observation_space, model.action_space)

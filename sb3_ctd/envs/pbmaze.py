@@ -236,6 +236,14 @@ def make_mpbmaze(noise: float = 0.5, render_mode: str | None = None, **overrides
     return PBMazeEnv(PBMazeConfig.mpbmaze(noise=noise, **overrides), render_mode=render_mode)
 
 
+def is_pbmaze(env: Any) -> bool:
+    """Whether a (wrapped) VecEnv's envs are PBMazes (they have a ``PBMazeConfig`` ``config``)."""
+    try:
+        return isinstance(env.get_attr("config", indices=0)[0], PBMazeConfig)
+    except AttributeError:
+        return False
+
+
 def maze_config(env: Any, needed_by: str = "sb3-ctd", expected: PBMazeConfig | None = None) -> PBMazeConfig:
     """The PBMaze config under a (wrapped) VecEnv, or a ``ValueError`` saying that ``needed_by``
     needs a PBMaze (of the ``expected`` maze, where given: the fields that differ are named)."""

@@ -13,7 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_ctd.common.base import RecurrentMultiAgentAlgorithm
 from sb3_ctd.common.docs import init_parameters
-from sb3_ctd.common.evaluation import maze_config
+from sb3_ctd.envs.pbmaze import is_pbmaze, maze_config
 from sb3_ctd.registry.algorithms import canonical_name, get_algorithm
 
 
@@ -28,7 +28,10 @@ def make_model(
     name, spec = canonical_name(name), get_algorithm(name)
     check_hyperparameters(name, overrides)
     vec_env = env if isinstance(env, VecEnv) else None
-    config = maze_config(vec_env) if vec_env is not None else getattr(env.unwrapped, "config", None)
+    if vec_env is not None:  # PBMaze's config; another env has no overrides to carry
+        config = maze_config(vec_env) if is_pbmaze(vec_env) else None
+    else:
+        config = getattr(env.unwrapped, "config", None)
     for key, value in spec.env_overrides.items():
         if getattr(config, key, None) != value:
             raise ValueError(f"{name} needs an env with {key}={value!r}: use make_env(..., algo={name!r})")
