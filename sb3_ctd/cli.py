@@ -60,6 +60,7 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
         "CTDUL without each of the package's additions (not in the paper)",
     ),
     "layouts": ("sb3_ctd.experiments.layouts", "CTDUL on a family of mazes (dev or test split)"),
+    "zone": ("sb3_ctd.experiments.zone", "CTD and CTU on MPE's speaker-listener with a reception zone"),
 }
 #: The exit status of a command stopped by Ctrl-C (128 + SIGINT), as shells report it.
 EXIT_INTERRUPTED = 130

@@ -28,8 +28,18 @@ from sb3_ctd.qmix import QMIX
 from sb3_ctd.si import SI
 
 #: The experiments' rosters an entry can name (``sb3_ctd/experiments/presets/*.toml`` say which
-#: is which): ``channel_given`` is the staged check of ``ctu --channel-given``.
-ROSTERS = ("ctd", "policy_at_booth", "ctu", "ctu_ablation", "ctu_additions", "channel_given", "layouts")
+#: is which): ``channel_given`` is the staged check of ``ctu --channel-given``, ``zone`` the
+#: speaker-listener zone experiment's.
+ROSTERS = (
+    "ctd",
+    "policy_at_booth",
+    "ctu",
+    "ctu_ablation",
+    "ctu_additions",
+    "channel_given",
+    "layouts",
+    "zone",
+)
 
 
 @dataclass(frozen=True)
@@ -133,7 +143,7 @@ register_algorithm(
         "IQL",
         description="independent recurrent Q-learning",
         colour="#1f77b4",
-        experiments=(*_BASELINE, "channel_given", "layouts"),
+        experiments=(*_BASELINE, "channel_given", "layouts", "zone"),
     ),
 )
 register_algorithm(
@@ -158,7 +168,7 @@ register_algorithm(
         "OBL",
         description="off-belief learning, exact pi_0 belief",
         colour="#9467bd",
-        experiments=_BASELINE,
+        experiments=(*_BASELINE, "zone"),
     ),
 )
 register_algorithm(
@@ -179,7 +189,7 @@ register_algorithm(
         "CTDL",
         description="cheap talk discovery learning (OBL + MI)",
         colour="#d62728",
-        experiments=_CTD,
+        experiments=(*_CTD, "zone"),
     ),
 )
 register_algorithm(
@@ -189,7 +199,7 @@ register_algorithm(
         "QMIX",
         description="QMIX: monotonic mixer of recurrent Q-nets",
         colour="#e377c2",
-        experiments=_BASELINE,
+        experiments=(*_BASELINE, "zone"),
     ),
 )
 register_algorithm(
@@ -199,7 +209,7 @@ register_algorithm(
         "MAA2C",
         description="multi-agent A2C, central state critic",
         colour="#bcbd22",
-        experiments=_BASELINE,
+        experiments=(*_BASELINE, "zone"),
     ),
 )
 register_algorithm(
@@ -229,7 +239,7 @@ register_algorithm(
         "CTDUL",
         description="cheap talk discovery and utilization (CTDL, then IQL + DIAL)",
         colour="#000000",
-        experiments=("ctu", "ctu_ablation", "ctu_additions", "layouts"),
+        experiments=("ctu", "ctu_ablation", "ctu_additions", "layouts", "zone"),
     ),
 )
 register_algorithm(

@@ -27,7 +27,7 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 #: The presets of this folder, by experiment (``sb3-ctd experiment NAME``, dashes as underscores).
-NAMES = ("ctd", "policy_at_booth", "booths", "ctu", "ctu_ablation", "ctu_additions", "layouts")
+NAMES = ("ctd", "policy_at_booth", "booths", "ctu", "ctu_ablation", "ctu_additions", "layouts", "zone")
 
 
 @dataclass(frozen=True)
