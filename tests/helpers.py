@@ -18,6 +18,7 @@ from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import VecEnv
 
 import sb3_ctd  # noqa: F401  (registers the environments)
+from sb3_ctd.channel.protocol import ChannelProtocol
 from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.maze.core import AGENTS, GOAL_DOWN, GOAL_UP, LEFT, NOOP, RIGHT, Maze, MazeState
 from sb3_ctd.registry import constructor_parameters, get_algorithm, make_env
@@ -197,3 +198,17 @@ def assert_episodes_follow_the_maze(buffer, config: PBMazeConfig) -> int:
             assert ended == (t == length - 1), f"episode {i} goes on after its end, or stops before it"
             state = out.state
     return n
+
+
+def three_word_channel(**overrides: Any) -> ChannelProtocol:
+    """A channel of three words heard one-hot in entries 1-3 of a receiver's observation."""
+    kwargs: dict[str, Any] = dict(
+        n_actions=(3, 5),
+        message_actions=(0, 1, 2),
+        token_index=1,
+        token_values=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)),
+        episode_limit=5,
+        identity="three words",
+        token_width=3,
+    )
+    return ChannelProtocol(**{**kwargs, **overrides})

@@ -13,7 +13,8 @@ from sb3_ctd.common.evaluation import evaluate  # noqa: E402
 from sb3_ctd.experiments import zone  # noqa: E402
 from sb3_ctd.registry.envs import make_env  # noqa: E402
 
-TINY = ["--quick", "--seeds", "1", "--episodes", "4", "--n-envs", "2", "--eval-freq", "2", "--eval-episodes", "2"]
+TINY = ["--quick", "--seeds", "1", "--episodes", "4", "--n-envs", "2"]
+TINY += ["--eval-freq", "2", "--eval-episodes", "2"]
 
 
 def test_the_experiment_trains_every_method_and_both_references(tmp_path):

@@ -12,6 +12,18 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_ctd.channel.protocol import AGENTS, channel_of
 
 
+def start_episodes(
+    vec_env: VecEnv, n_eval_episodes: int, seed: int | None
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Each env's fixed share of ``n_eval_episodes`` (so that short episodes are not
+    over-represented, as SB3 does) and the first observations, the envs reseeded with ``seed``."""
+    n_envs = vec_env.num_envs
+    targets = np.array([(n_eval_episodes + i) // n_envs for i in range(n_envs)])
+    if seed is not None:
+        vec_env.seed(seed)
+    return targets, cast(dict[str, np.ndarray], vec_env.reset())
+
+
 def evaluate_channel(
     model: Any, vec_env: VecEnv, n_eval_episodes: int, deterministic: bool = True, seed: int | None = None
 ) -> dict[str, Any]:
@@ -22,11 +34,8 @@ def evaluate_channel(
     token) and ``n_episodes``."""
     channel = channel_of(vec_env, "evaluation")
     n_envs = vec_env.num_envs
-    targets = np.array([(n_eval_episodes + i) // n_envs for i in range(n_envs)])
+    targets, observation = start_episodes(vec_env, n_eval_episodes, seed)
     counts = np.zeros(n_envs, dtype=int)
-    if seed is not None:
-        vec_env.seed(seed)
-    observation = cast(dict[str, np.ndarray], vec_env.reset())
     state, episode_start = None, np.ones(n_envs, dtype=bool)
     ret, length, live, heard = (np.zeros(n_envs) for _ in range(4))
     episodes: list[tuple[float, float, float, bool]] = []

@@ -17,7 +17,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.utils import check_for_correct_spaces
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_ctd.common.channel_evaluation import evaluate_channel
+from sb3_ctd.common.channel_evaluation import evaluate_channel, start_episodes
 from sb3_ctd.envs.pbmaze import is_pbmaze, maze_config
 from sb3_ctd.maze.core import ACTION_NAMES, ACTION_TOKEN, GOAL_NAMES, N_ACTIONS, Maze
 
@@ -124,13 +124,9 @@ def evaluate(
         sender_messages = getattr(model, "sender_messages", None)
 
     n_envs = vec_env.num_envs
-    # each env plays a fixed share, so that short episodes are not over-represented (as SB3 does)
-    targets = np.array([(n_eval_episodes + i) // n_envs for i in range(n_envs)])
-    counts = np.zeros(n_envs, dtype=int)
-    if seed is not None:
-        vec_env.seed(seed)
     # PBMaze's Dict observations: agent -> (n_envs, obs_dim)
-    observation = cast(dict[str, np.ndarray], vec_env.reset())
+    targets, observation = start_episodes(vec_env, n_eval_episodes, seed)
+    counts = np.zeros(n_envs, dtype=int)
     # reset infos live on the innermost VecEnv (VecEnvWrappers keep empty ones of their own)
     innermost = vec_env.unwrapped
     infos = list(innermost.reset_infos)  # describe the states about to be acted in

@@ -5,25 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-
-from sb3_ctd.channel.protocol import ChannelProtocol
-
-
-def _channel(**overrides) -> ChannelProtocol:
-    kwargs = dict(
-        n_actions=(3, 5),
-        message_actions=(0, 1, 2),
-        token_index=1,
-        token_values=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)),
-        episode_limit=5,
-        identity="three words",
-        token_width=3,
-    )
-    return ChannelProtocol(**{**kwargs, **overrides})
+from helpers import three_word_channel
 
 
 def test_a_one_hot_slot_reads_and_writes_its_words():
-    channel = _channel()
+    channel = three_word_channel()
     obs = np.zeros((4, 6), dtype=np.float32)
     obs[:, 0], obs[:, 5] = 3.0, -2.0  # entries outside the slot
     obs[1, 1], obs[2, 2], obs[3, 3] = 1.0, 1.0, 1.0
@@ -36,9 +22,10 @@ def test_a_one_hot_slot_reads_and_writes_its_words():
 
 
 def test_the_signed_slot_of_pbmaze_reads_its_tokens_as_before():
-    channel = _channel(message_actions=(5, 6), token_index=2, token_values=(0.0, -1.0, 1.0), token_width=1)
+    signed = {"message_actions": (5, 6), "token_index": 2, "token_values": (0.0, -1.0, 1.0), "token_width": 1}
+    channel = three_word_channel(**signed)
     obs = np.array([[0, 0, 0.0], [0, 0, -1.0], [0, 0, 1.0]], dtype=np.float32)
-    assert channel.signed and not _channel().signed
+    assert channel.signed and not three_word_channel().signed
     assert channel.heard(obs).tolist() == [False, True, True]
     assert channel.token_ids(obs).tolist() == [0, 1, 2]
     assert channel.token_table.tolist() == [[0.0], [-1.0], [1.0]]
@@ -56,4 +43,4 @@ def test_the_signed_slot_of_pbmaze_reads_its_tokens_as_before():
 )
 def test_a_malformed_channel_is_refused_in_one_line(overrides, match):
     with pytest.raises(ValueError, match=match):
-        _channel(**overrides)
+        three_word_channel(**overrides)

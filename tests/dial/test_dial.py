@@ -7,10 +7,9 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from helpers import QUICK_DIAL, on_booths, spbmaze
+from helpers import QUICK_DIAL, on_booths, spbmaze, three_word_channel
 
 from sb3_ctd import DIAL
-from sb3_ctd.channel.protocol import ChannelProtocol
 from sb3_ctd.common.cnet import hints_from_messages
 from sb3_ctd.dial.dial import dru, live_tokens, with_live_tokens
 
@@ -58,15 +57,7 @@ def test_live_tokens_replace_exactly_the_step_after_each_delivery():
 
 
 def test_a_wider_token_slot_is_replaced_whole_and_a_k_word_message_weights_the_tokens():
-    channel = ChannelProtocol(
-        n_actions=(3, 5),
-        message_actions=(0, 1, 2),
-        token_index=1,
-        token_values=((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)),
-        episode_limit=5,
-        identity="three words",
-        token_width=3,
-    )
+    channel = three_word_channel()
     obs = th.zeros(1, 3, 5)
     obs[0, :, 0] = 7.0  # an entry before the slot and one after it stay
     obs[0, :, 4] = -7.0
