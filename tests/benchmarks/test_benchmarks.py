@@ -109,3 +109,10 @@ def test_learned_components_times_an_update_round_with_and_without_the_mi_model(
     benchmark = load("learned_components")
     timings = benchmark.update_round_ms(repeats=1)
     assert set(timings) == {"agents and MI model", "agents alone"} and min(timings.values()) > 0
+
+
+def test_the_zone_env_benchmark_measures_each_path(monkeypatch):
+    pytest.importorskip("mpe2", reason="the zone env needs the mpe extra (mpe2)")
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    result = load("zone_env").main(["--steps", "30"])
+    assert all(value > 0 for value in result.values()) and len(result) == 5
