@@ -34,7 +34,8 @@ def test_the_experiment_trains_every_method_and_both_references(tmp_path):
 def test_ctdul_runs_without_the_listener_bonus_the_zone_env_cannot_key(tmp_path):
     args = zone.build_parser().parse_args([*TINY, "--algos", "ctdul", "--out", str(tmp_path)])
     jobs = zone.jobs_for(args)
-    assert jobs[0].hyperparams["listener_bonus"] == 0.0 and jobs[-1].label == zone.BOUND_LABEL
+    assert jobs[0].hyperparams == {"listener_bonus": 0.0, "n_discovery_episodes": 2_000}
+    assert jobs[-1].label == zone.BOUND_LABEL
 
 
 def test_the_generic_evaluation_counts_live_steps_and_heard_episodes():

@@ -47,9 +47,10 @@ PRESET = presets.load("zone")
 #: The upper bound: IQL + DIAL where the zone covers the arena (the channel always on).
 BOUND, BOUND_LABEL, ALWAYS_ON = "dial", "IQL+DIAL (always on)", {"radius": 10.0}
 RANDOM_LABEL = "random pair"
-#: Hyper-parameters the zone env asks of a method: it has no discrete listener key, so CTDUL's
-#: count-based listener bonus is off.
-ZONE_HYPERPARAMS = {"ctdul": {"listener_bonus": 0.0}}
+#: Hyper-parameters the zone env and the budget ask of a method: the env has no discrete listener
+#: key, so CTDUL's count-based listener bonus is off; and CTDUL's latest switch is half the
+#: budget's default (its own default, 5 000 episodes, is past the whole budget).
+ZONE_HYPERPARAMS = {"ctdul": {"listener_bonus": 0.0, "n_discovery_episodes": 2_000}}
 TEST_EPISODES, TEST_SEED = 200, 10_000
 #: Greedy episodes drawn per method in the paths figure.
 PATH_EPISODES = 6
