@@ -57,7 +57,7 @@ def test_the_listener_bonus_counts_utilization_steps_and_pays_the_receiver_only(
     key = model.channel.listener_key
     n_cells = key.n_keys
     receiver = batch.observations["receiver"]
-    keys = listener_keys(receiver, key(receiver), model.channel.token_index)
+    keys = listener_keys(model.channel.token_ids(receiver), key(receiver), 2)
     counted = (keys >= 0) & batch.mask  # the steps of the stored episodes, not their padding
     after_switch = keys[before:][counted[before:]].numpy()
     assert model.listener_counts is not None and len(after_switch) > 0
