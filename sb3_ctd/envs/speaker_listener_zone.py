@@ -58,6 +58,7 @@ class ZoneParallelEnv(ParallelEnv):
         self.possible_agents = list(self._env.possible_agents)
         self.agents: list[str] = []
         self.render_mode = render_mode
+        self._observations: dict[str, np.ndarray] = {}
 
     @property
     def world(self) -> Any:
@@ -96,6 +97,8 @@ class ZoneParallelEnv(ParallelEnv):
     def state(self) -> np.ndarray:
         """The global state: both agents' last observations (mpe2's ``state()``, with the
         listener's word as it heard it)."""
+        if not self._observations:
+            raise RuntimeError("the zone env has no state before reset()")
         return np.concatenate([self._observations[SPEAKER], self._observations[LISTENER]]).astype(np.float32)
 
     def render(self) -> Any:
