@@ -182,9 +182,9 @@ def test_an_interrupted_run_resumes_from_its_checkpoint(tmp_path: Path, monkeypa
     assert final_checkpoint["episodes"] == state["episodes"]  # what a larger budget continues from
 
 
-def _start_and_stop(argv: list[str], started: Path, signum: int = signal.SIGTERM) -> int:
+def _start_and_stop(argv: list[str], *started: Path, signum: int = signal.SIGTERM) -> int:
     """Start ``sb3-ctd ARGV`` in a background process (SIGINT ignored, as under ``nohup ... &``),
-    send ``signum`` once ``started`` exists, and return its exit status."""
+    send ``signum`` once every path of ``started`` exists, and return its exit status."""
     process = subprocess.Popen(
         [sys.executable, "-m", "sb3_ctd", *argv],
         stdout=subprocess.DEVNULL,
@@ -192,7 +192,7 @@ def _start_and_stop(argv: list[str], started: Path, signum: int = signal.SIGTERM
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
     )
     deadline = time.monotonic() + 120
-    while not started.exists() and process.poll() is None and time.monotonic() < deadline:
+    while not all(p.exists() for p in started) and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.2)
     process.send_signal(signum)
     _, err = process.communicate(timeout=120)
@@ -217,7 +217,7 @@ def test_sigterm_to_an_experiment_stops_its_workers_with_their_checkpoints(tmp_p
         "--episodes", "100000", "--workers", "2", "--n-envs", "2", "--out", str(tmp_path),
     ]  # fmt: skip
     runs = [tmp_path / "dev" / "seed-3" / "iql" / f"seed_{seed}" for seed in (0, 1)]
-    assert _start_and_stop(argv, runs[1] / "eval.csv") == 130
+    assert _start_and_stop(argv, *(run / "eval.csv" for run in runs)) == 130  # both workers training
     for run in runs:
         assert json.loads((run / "checkpoint" / "state.json").read_text())["episodes"] > 0
 
