@@ -79,7 +79,7 @@ def live_tokens(
     """What DIAL's update feeds the receiver in the token slot for the sender's messages, ``(B, T,
     token_width)``: the DRU of a real-valued message (two tokens, -1 and +1), or the token
     vectors weighted by :func:`categorical_dru` (one message entry per message action)."""
-    if messages.dim() == 2:
+    if channel.signed:
         return dru(messages, sigma, scale, straight_through=straight_through).unsqueeze(-1)
     table = th.as_tensor(channel.token_table[1:], dtype=messages.dtype, device=messages.device)
     return categorical_dru(messages, sigma, scale, straight_through) @ table

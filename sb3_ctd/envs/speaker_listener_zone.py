@@ -49,9 +49,9 @@ class ZoneParallelEnv(ParallelEnv):
     metadata = {"name": "speaker_listener_zone_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10}
 
     def __init__(self, config: ZoneConfig | None = None, render_mode: str | None = None, **fields: Any):
-        self.config = config if config is not None else ZoneConfig(**fields)
         if config is not None and fields:
             raise ValueError("give the zone as config= or as its fields, not both")
+        self.config = config if config is not None else ZoneConfig(**fields)
         self._env = simple_speaker_listener_v4.parallel_env(
             max_cycles=self.config.max_cycles, continuous_actions=False, render_mode=render_mode
         )
