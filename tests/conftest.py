@@ -2,8 +2,12 @@
 
 - one torch thread per test process: the learners' small LSTMs only contend for 2 cores otherwise;
 - hypothesis keeps no example database (it would write ``.hypothesis/`` into the repository);
-- the asserts of ``helpers.py`` are rewritten like those of the test files.
+- the asserts of ``helpers.py`` are rewritten like those of the test files;
+- SB3's logger makes its default folder (a ``SB3-<date>`` folder per ``learn()`` without a log
+  folder) in pytest's temporary directory, which pytest prunes, not in the system's.
 """
+
+import os
 
 import pytest
 import torch
@@ -13,6 +17,11 @@ pytest.register_assert_rewrite("helpers")
 torch.set_num_threads(1)
 settings.register_profile("sb3_ctd", database=None)
 settings.load_profile("sb3_ctd")
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_log_folder(tmp_path_factory: pytest.TempPathFactory) -> None:
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
 
 
 # ---------------------------------------------------------------------------- tiny training runs

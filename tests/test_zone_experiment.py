@@ -48,3 +48,14 @@ def test_the_generic_evaluation_counts_live_steps_and_heard_episodes():
     metrics = evaluate(zone.RandomPair(0), never, 4, seed=0)
     assert metrics["channel_live_fraction"] == 0.0 and metrics["heard_fraction"] == 0.0
     assert np.isfinite(metrics["mean_return"]) and metrics["mean_return"] < 0
+
+
+def test_the_evaluation_reports_the_task_return_without_the_intermediate_reward():
+    on = {"radius": 10.0}
+    plain = evaluate(
+        zone.RandomPair(0), make_env("SpeakerListenerZone-v0", 2, seed=0, env_kwargs=on), 4, seed=0
+    )
+    shaped_env = make_env("SpeakerListenerZone-v0", 2, seed=0, env_kwargs=on, algo="iql_ir")
+    shaped = evaluate(zone.RandomPair(0), shaped_env, 4, seed=0)
+    assert shaped_env.get_attr("config")[0].use_intermediate_reward
+    assert shaped["mean_return"] == pytest.approx(plain["mean_return"], abs=1e-9)

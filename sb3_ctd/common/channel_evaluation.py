@@ -28,10 +28,10 @@ def evaluate_channel(
     model: Any, vec_env: VecEnv, n_eval_episodes: int, deterministic: bool = True, seed: int | None = None
 ) -> dict[str, Any]:
     """``n_eval_episodes`` episodes of ``model`` (each env a fixed share; reseeded with ``seed``):
-    ``mean_return``, ``std_return``, ``mean_length``, ``channel_live_fraction`` (per episode, of
-    its steps whose message would reach the receiver, averaged), ``live_episode_fraction``
-    (episodes with a live step), ``heard_fraction`` (episodes in which the receiver heard a
-    token) and ``n_episodes``."""
+    ``mean_return`` and ``std_return`` (of the task reward: ``info["task_reward"]`` where the env
+    shapes its reward), ``mean_length``, ``channel_live_fraction`` (per episode, of its steps whose
+    message would reach the receiver, averaged), ``live_episode_fraction`` (episodes with a live
+    step), ``heard_fraction`` (episodes in which the receiver heard a token) and ``n_episodes``."""
     channel = channel_of(vec_env, "evaluation")
     n_envs = vec_env.num_envs
     targets, observation = start_episodes(vec_env, n_eval_episodes, seed)
@@ -49,7 +49,7 @@ def evaluate_channel(
             if counts[i] >= targets[i]:
                 continue
             receiver = infos[i]["terminal_observation"][AGENTS[1]] if dones[i] else observation[AGENTS[1]][i]
-            ret[i] += float(rewards[i])
+            ret[i] += float(infos[i].get("task_reward", rewards[i]))
             length[i] += 1
             live[i] += bool(infos[i].get("channel_live", False))
             heard[i] = heard[i] or bool(channel.heard(np.asarray(receiver)))

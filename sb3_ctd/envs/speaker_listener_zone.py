@@ -29,7 +29,16 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from sb3_ctd.envs.zone_channel import ZoneStates, zone_channel
-from sb3_ctd.envs.zone_config import COMM_INDEX, LISTENER, N_MOVES, N_WORDS, SPEAKER, ZoneConfig, in_zone
+from sb3_ctd.envs.zone_config import (
+    COMM_INDEX,
+    LISTENER,
+    N_MOVES,
+    N_WORDS,
+    SPEAKER,
+    ZoneConfig,
+    in_zone,
+    shaped_rewards,
+)
 
 try:
     from mpe2 import simple_speaker_listener_v4
@@ -40,7 +49,8 @@ except ImportError as error:  # pragma: no cover - depends on the install
 class ZoneParallelEnv(ParallelEnv):
     """The PettingZoo parallel env: mpe2's speaker-listener with the listener's word zeroed
     outside the zone. ``infos[agent]["channel_live"]``: whether the step's word reached the
-    listener (it was in the zone when the word was spoken).
+    listener (it was in the zone when the word was spoken); ``infos[agent]["task_reward"]``:
+    mpe2's reward (the reward paid too, unless the config adds an intermediate reward).
 
     :param config: the zone (None: :class:`ZoneConfig`'s defaults); or its fields as keywords.
     :param render_mode: mpe2's (``"rgb_array"`` or ``"human"``).
@@ -91,7 +101,14 @@ class ZoneParallelEnv(ParallelEnv):
             observations[LISTENER][COMM_INDEX:] = 0.0
         self.agents = list(self._env.agents)
         self._observations = observations
-        infos = {agent: {**info, "channel_live": live} for agent, info in infos.items()}
+        infos = {
+            agent: {**info, "channel_live": live, "task_reward": float(rewards[agent])}
+            for agent, info in infos.items()
+        }
+        rewards = {
+            agent: float(shaped_rewards(self.config, np.float64(r), np.bool_(live)))
+            for agent, r in rewards.items()
+        }
         return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:
@@ -120,7 +137,8 @@ class SpeakerListenerZoneEnv(gym.Env):
     truncated after ``max_cycles`` steps; the channel protocol in :attr:`channel`.
 
     ``info``: ``channel_live`` (the step's word reached the listener), ``goal`` (the goal
-    landmark), ``listener_pos`` (its position after the step) and ``distance`` (to the goal).
+    landmark), ``listener_pos`` (its position after the step), ``distance`` (to the goal) and,
+    after a step, ``task_reward`` (mpe2's reward, without any intermediate reward).
 
     :param config: the zone (None: :class:`ZoneConfig`'s defaults); or its fields as keywords.
     """
@@ -159,7 +177,7 @@ class SpeakerListenerZoneEnv(gym.Env):
             float(rewards[LISTENER]),
             bool(terminations[LISTENER]),
             bool(truncations[LISTENER]),
-            self._info(live),
+            {**self._info(live), "task_reward": infos[LISTENER]["task_reward"]},
         )
 
     def _joint(self, observations: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -17,7 +17,7 @@ import numpy as np
 
 from sb3_ctd.channel.protocol import ChannelProtocol
 from sb3_ctd.channel.pseudo_env import PseudoEnvMI
-from sb3_ctd.envs.zone_config import LISTENER_OBS_DIM, N_MOVES, N_WORDS, ZoneConfig, in_zone
+from sb3_ctd.envs.zone_config import LISTENER_OBS_DIM, N_MOVES, N_WORDS, ZoneConfig, in_zone, shaped_rewards
 
 
 def _mpe2_constants() -> tuple[float, float, float, float, np.ndarray]:
@@ -92,7 +92,7 @@ class ZoneSimulator:
         vel = states.vel * (1 - DAMPING)
         vel = vel + (MOVES[np.asarray(receiver_actions)] * ACCEL / MASS) * DT
         goal_pos = states.landmarks[np.arange(len(states.t)), states.goal]
-        rewards = -np.sum(np.square(pos - goal_pos), axis=-1)
+        rewards = shaped_rewards(self.config, -np.sum(np.square(pos - goal_pos), axis=-1), live)
         t = states.t + 1
         after = ZoneStates(pos, vel, states.landmarks, states.goal, said, said * live[:, None], t)
         return after, rewards, t >= self.config.max_cycles

@@ -25,12 +25,18 @@ class ZoneConfig:
     :param relay_offset: the relay point relative to that landmark (or the fixed point).
     :param radius: the zone's radius around the relay point (the arena is ``[-1, 1]^2``).
     :param max_cycles: steps per episode (mpe2's ``max_cycles``).
+    :param use_intermediate_reward: add ``intermediate_reward`` to both agents' reward on every
+        step whose word reaches the listener (the IQL + IR baseline's env, as on PBMaze); the
+        task reward stays in ``info["task_reward"]``.
+    :param intermediate_reward: the size of that reward.
     """
 
     relay_landmark: int | None = 0
     relay_offset: tuple[float, float] = (0.0, 0.0)
     radius: float = 0.3
     max_cycles: int = 25
+    use_intermediate_reward: bool = False
+    intermediate_reward: float = 1.0
 
     def __post_init__(self) -> None:
         if self.relay_landmark is not None and (
@@ -45,6 +51,14 @@ class ZoneConfig:
             raise ValueError(f"radius must be a finite number > 0, got {self.radius!r}")
         if isinstance(self.max_cycles, bool) or not isinstance(self.max_cycles, int) or self.max_cycles < 1:
             raise ValueError(f"max_cycles must be an int >= 1, got {self.max_cycles!r}")
+        if not isinstance(self.use_intermediate_reward, (bool, np.bool_)):
+            raise ValueError(f"use_intermediate_reward must be a bool, got {self.use_intermediate_reward!r}")
+        object.__setattr__(self, "use_intermediate_reward", bool(self.use_intermediate_reward))
+        if isinstance(self.intermediate_reward, bool) or not (
+            isinstance(self.intermediate_reward, (int, float)) and math.isfinite(self.intermediate_reward)
+        ):
+            raise ValueError(f"intermediate_reward must be a finite number, got {self.intermediate_reward!r}")
+        object.__setattr__(self, "intermediate_reward", float(self.intermediate_reward))
 
     def to_dict(self) -> dict[str, Any]:
         """The config as plain values (JSON-able)."""
@@ -66,6 +80,14 @@ def relay_points(config: ZoneConfig, landmarks: np.ndarray) -> np.ndarray:
     if config.relay_landmark is None:
         return np.broadcast_to(offset, landmarks.shape[:-2] + (2,)).copy()
     return landmarks[..., config.relay_landmark, :] + offset
+
+
+def shaped_rewards(config: ZoneConfig, rewards: np.ndarray, live: np.ndarray) -> np.ndarray:
+    """The rewards paid for task rewards ``rewards`` on steps whose word was ``live``: the task
+    reward, plus the intermediate reward on live steps where the config asks for it."""
+    if not config.use_intermediate_reward:
+        return rewards
+    return rewards + config.intermediate_reward * np.asarray(live, dtype=np.float64)
 
 
 def in_zone(config: ZoneConfig, listener_pos: np.ndarray, landmarks: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """``sb3-ctd experiment zone``: cheap talk discovery and utilization on MPE's speaker-listener
 with a reception zone (``sb3_ctd/SpeakerListenerZone-v0``).
 
-Every method of the roster (IQL, OBL, QMIX, MAA2C, CTDL, CTDUL) trains for the same budget on the
+Every method of the roster (IQL, IQL+IR, OBL, QMIX, MAA2C, CTDL, CTDUL) trains for the same budget on the
 zone env, with two references: a random pair (uniform words and moves) and IQL + DIAL on the
 original env, whose zone covers the arena (the channel always on: the upper bound). Writes per
 method and seed the greedy test return and how often the channel is live (steps, and episodes

@@ -154,7 +154,7 @@ register_algorithm(
         env_overrides={"use_intermediate_reward": True},
         description="IQL + intermediate reward on every live-channel step",
         colour="#2ca02c",
-        experiments=_BASELINE,
+        experiments=(*_BASELINE, "zone"),
     ),
 )
 register_algorithm(

@@ -81,6 +81,32 @@ def test_the_simulator_steps_as_the_env_does():
             np.testing.assert_allclose(env.simulator_state.pos, state.pos, atol=1e-12)
 
 
+def test_the_intermediate_reward_is_paid_on_live_steps_only_and_the_task_reward_kept():
+    plain, shaped = (
+        SpeakerListenerZoneEnv(radius=0.5),
+        SpeakerListenerZoneEnv(radius=0.5, use_intermediate_reward=True),
+    )
+    sim = ZoneSimulator(shaped.config)
+    rng = np.random.default_rng(3)
+    live_steps = 0
+    for seed in range(10):
+        plain.reset(seed=seed)
+        shaped.reset(seed=seed)
+        for _ in range(25):
+            action = np.array([rng.integers(3), rng.integers(5)])
+            state = shaped.simulator_state
+            _, task, _, _, _ = plain.step(action)
+            _, paid, _, truncated, info = shaped.step(action)
+            _, sim_paid, _ = sim.step(state, action[:1], action[1:], np.zeros(1))
+            assert info["task_reward"] == pytest.approx(task, abs=1e-12)
+            assert paid == pytest.approx(task + (1.0 if info["channel_live"] else 0.0), abs=1e-12)
+            assert sim_paid[0] == pytest.approx(paid, abs=1e-9)
+            live_steps += info["channel_live"]
+            if truncated:
+                break
+    assert live_steps > 0
+
+
 def test_the_pseudo_environment_mi_is_log2_3_in_the_zone_and_0_outside():
     env = SpeakerListenerZoneEnv(radius=0.5)
     states = []
@@ -137,6 +163,8 @@ def test_obls_belief_keeps_what_each_agent_knows():
         ({"relay_landmark": 3}, "relay_landmark must be 0, 1, 2 or None"),
         ({"relay_offset": (0.0,)}, "relay_offset must be two finite numbers"),
         ({"max_cycles": 0}, "max_cycles must be an int >= 1"),
+        ({"use_intermediate_reward": 1}, "use_intermediate_reward must be a bool"),
+        ({"intermediate_reward": float("inf")}, "intermediate_reward must be a finite number"),
     ],
 )
 def test_a_bad_zone_is_refused_in_one_line(fields, match):
