@@ -12,6 +12,7 @@ pytest.importorskip("mpe2", reason="the zone env needs the mpe extra (mpe2)")
 from sb3_ctd.common.evaluation import evaluate  # noqa: E402
 from sb3_ctd.experiments import zone  # noqa: E402
 from sb3_ctd.registry.envs import make_env  # noqa: E402
+from sb3_ctd.registry.models import make_model  # noqa: E402
 
 TINY = ["--quick", "--seeds", "1", "--episodes", "4", "--n-envs", "2"]
 TINY += ["--eval-freq", "2", "--eval-episodes", "2"]
@@ -25,6 +26,7 @@ def test_the_experiment_trains_every_method_and_both_references(tmp_path):
     seed = summary["CTDL"]["seeds"]["0"]
     assert set(seed) == {"mean_return", "channel_live_fraction", "live_episode_fraction", "heard_fraction"}
     assert summary[zone.BOUND_LABEL]["mean"]["channel_live_fraction"] == 1.0  # the zone over the arena
+    assert list(data["scripted"]) == list(zone.SCRIPTED)
     bound = json.loads((tmp_path / "dial_always_on" / "seed_0" / "config.json").read_text())["run"]
     assert bound["algo"] == "dial" and bound["env_kwargs"] == zone.ALWAYS_ON
     for figure in ("zone.png", "zone_live.png", "zone_paths.png"):
@@ -59,3 +61,12 @@ def test_the_evaluation_reports_the_task_return_without_the_intermediate_reward(
     shaped = evaluate(zone.RandomPair(0), shaped_env, 4, seed=0)
     assert shaped_env.get_attr("config")[0].use_intermediate_reward
     assert shaped["mean_return"] == pytest.approx(plain["mean_return"], abs=1e-9)
+
+
+def test_iql_ir_is_refused_on_a_zone_env_without_the_intermediate_reward():
+    assert (
+        type(make_model("iql_ir", make_env("SpeakerListenerZone-v0", 2, 0, algo="iql_ir"), 0)).__name__
+        == "IQL"
+    )
+    with pytest.raises(ValueError, match="iql_ir needs an env with use_intermediate_reward=True"):
+        make_model("iql_ir", make_env("SpeakerListenerZone-v0", 2, 0), 0)

@@ -148,9 +148,7 @@ class PBMazeSimulator:
 
     def take(self, states: PBMazeStates, rows: np.ndarray) -> PBMazeStates:
         rows = np.asarray(rows, dtype=np.int64)
-        groups = tuple(
-            (maze, np.flatnonzero(np.isin(rows, group))) for maze, group in states.groups
-        )
+        groups = tuple((maze, np.flatnonzero(np.isin(rows, group))) for maze, group in states.groups)
         return PBMazeStates(_rows(states.state, rows), tuple(g for g in groups if len(g[1])))
 
     def step(

@@ -105,10 +105,7 @@ class ZoneParallelEnv(ParallelEnv):
             agent: {**info, "channel_live": live, "task_reward": float(rewards[agent])}
             for agent, info in infos.items()
         }
-        rewards = {
-            agent: float(shaped_rewards(self.config, np.float64(r), np.bool_(live)))
-            for agent, r in rewards.items()
-        }
+        rewards = {agent: float(shaped_rewards(self.config, r, live)) for agent, r in rewards.items()}
         return observations, rewards, terminations, truncations, infos
 
     def state(self) -> np.ndarray:

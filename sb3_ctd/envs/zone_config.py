@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 SPEAKER, LISTENER = "speaker_0", "listener_0"
 #: The words the speaker can say (its actions) and the listener's moves (no-op, left, right, down, up).
@@ -82,12 +83,13 @@ def relay_points(config: ZoneConfig, landmarks: np.ndarray) -> np.ndarray:
     return landmarks[..., config.relay_landmark, :] + offset
 
 
-def shaped_rewards(config: ZoneConfig, rewards: np.ndarray, live: np.ndarray) -> np.ndarray:
+def shaped_rewards(config: ZoneConfig, rewards: npt.ArrayLike, live: npt.ArrayLike) -> np.ndarray:
     """The rewards paid for task rewards ``rewards`` on steps whose word was ``live``: the task
     reward, plus the intermediate reward on live steps where the config asks for it."""
-    if not config.use_intermediate_reward:
-        return rewards
-    return rewards + config.intermediate_reward * np.asarray(live, dtype=np.float64)
+    paid = np.asarray(rewards, dtype=np.float64)
+    if config.use_intermediate_reward:
+        paid = paid + config.intermediate_reward * np.asarray(live, dtype=np.float64)
+    return paid
 
 
 def in_zone(config: ZoneConfig, listener_pos: np.ndarray, landmarks: np.ndarray) -> np.ndarray:

@@ -6,8 +6,10 @@ zone env, with two references: a random pair (uniform words and moves) and IQL +
 original env, whose zone covers the arena (the channel always on: the upper bound). Writes per
 method and seed the greedy test return and how often the channel is live (steps, and episodes
 with a live step) on 200 test episodes, CTDUL's gap to the bound as a fraction of the gap between
-the random pair and the bound, and three figures: the live fractions over training, the test
-returns, and greedy listener paths drawn around the zone.
+the random pair and the bound, the returns of three scripted listeners
+(:mod:`~sb3_ctd.experiments.zone_scripted`: what the words are worth on this zone), and three
+figures: the live fractions over training, the test returns, and greedy listener paths drawn
+around the zone.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from sb3_ctd.experiments.runner import (
     shared_settings,
     write_results,
 )
+from sb3_ctd.experiments.zone_scripted import SCRIPTED, scripted_return
 from sb3_ctd.registry import algorithms as registry
 from sb3_ctd.registry.envs import make_env
 from sb3_ctd.registry.loader import load_model
@@ -153,9 +156,17 @@ def plot_live(jobs: Sequence[TrainJob], path: Path, title: str) -> Path:
     return plotting.save(fig, path)
 
 
-def plot_returns(summary: dict[str, Any], path: Path, title: str) -> Path:
-    """The greedy test return per method (bar: mean over seeds; dots: seeds), with the random pair
-    and the always-on bound as lines."""
+def scripted_references() -> dict[str, dict[str, float]]:
+    """Each scripted listener's return on the zone env's defaults, on :data:`TEST_EPISODES`
+    episodes."""
+    return {kind: scripted_return(kind, {}, TEST_EPISODES, TEST_SEED) for kind in SCRIPTED}
+
+
+def plot_returns(
+    summary: dict[str, Any], scripted: dict[str, dict[str, float]], path: Path, title: str
+) -> Path:
+    """The greedy test return per method (bar: mean over seeds; dots: seeds), with the random pair,
+    the always-on bound and the scripted listeners as lines."""
     labels = [label for label, entry in summary.items() if "seeds" in entry and label != BOUND_LABEL]
     fig, axes = plotting.figure(1, 1, (max(6.0, 1.0 * len(labels)), 3.6))
     ax = axes[0][0]
@@ -166,6 +177,8 @@ def plot_returns(summary: dict[str, Any], path: Path, title: str) -> Path:
         ax.scatter([i] * len(values), values, color=colour, s=10, zorder=3)
     ax.axhline(summary[RANDOM_LABEL]["mean"]["mean_return"], color="grey", ls=":", label=RANDOM_LABEL)
     ax.axhline(summary[BOUND_LABEL]["mean"]["mean_return"], color="black", ls="--", label=BOUND_LABEL)
+    for (kind, reference), colour in zip(scripted.items(), ("tab:green", "tab:brown", "tab:olive")):
+        ax.axhline(reference["mean_return"], color=colour, ls="-.", lw=0.9, label=f"scripted: {kind}")
     ax.set_xticks(range(len(labels)), labels, fontsize=8)
     ax.set_ylabel(f"greedy task return, {TEST_EPISODES} test episodes")
     ax.legend(fontsize=7)
@@ -217,8 +230,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
         jobs, args.out / "zone_paths.png", figure_title(args, "Greedy listener paths around the zone")
     )
     title = figure_title(args, f"Speaker-listener zone: greedy test return, {args.seeds} seed(s)")
-    figure = plot_returns(summary, args.out / "zone.png", title)
-    data = {"summary": summary, "live_figure": str(live), "paths_figure": str(paths)}
+    scripted = scripted_references()
+    figure = plot_returns(summary, scripted, args.out / "zone.png", title)
+    data = {"summary": summary, "scripted": scripted, "live_figure": str(live), "paths_figure": str(paths)}
     return write_results(args, argv, start, "zone", figure, data, jobs, command="zone")
 
 

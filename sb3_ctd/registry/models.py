@@ -28,8 +28,11 @@ def make_model(
     name, spec = canonical_name(name), get_algorithm(name)
     check_hyperparameters(name, overrides)
     vec_env = env if isinstance(env, VecEnv) else None
-    if vec_env is not None:  # PBMaze's config; another env has no overrides to carry
-        config = maze_config(vec_env) if is_pbmaze(vec_env) else None
+    if vec_env is not None and is_pbmaze(vec_env):
+        config = maze_config(vec_env)
+    elif vec_env is not None:  # another env's config, where it has one (the zone env's)
+        configs = vec_env.get_attr("config") if vec_env.has_attr("config") else [None]
+        config = configs[0]
     else:
         config = getattr(env.unwrapped, "config", None)
     for key, value in spec.env_overrides.items():
