@@ -177,7 +177,7 @@ def plot_returns(
         ax.scatter([i] * len(values), values, color=colour, s=10, zorder=3)
     ax.axhline(summary[RANDOM_LABEL]["mean"]["mean_return"], color="grey", ls=":", label=RANDOM_LABEL)
     ax.axhline(summary[BOUND_LABEL]["mean"]["mean_return"], color="black", ls="--", label=BOUND_LABEL)
-    for (kind, reference), colour in zip(scripted.items(), ("tab:green", "tab:brown", "tab:olive")):
+    for (kind, reference), colour in zip(scripted.items(), ("teal", "sienna", "crimson")):
         ax.axhline(reference["mean_return"], color=colour, ls="-.", lw=0.9, label=f"scripted: {kind}")
     ax.set_xticks(range(len(labels)), labels, fontsize=8)
     ax.set_ylabel(f"greedy task return, {TEST_EPISODES} test episodes")
