@@ -28,6 +28,7 @@ def make_model(
     name, spec = canonical_name(name), get_algorithm(name)
     check_hyperparameters(name, overrides)
     vec_env = env if isinstance(env, VecEnv) else None
+    config: Any
     if vec_env is not None and is_pbmaze(vec_env):
         config = maze_config(vec_env)
     elif vec_env is not None:  # another env's config, where it has one (the zone env's)
