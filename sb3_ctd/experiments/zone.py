@@ -1,15 +1,15 @@
 """``sb3-ctd experiment zone``: cheap talk discovery and utilization on MPE's speaker-listener
 with a reception zone (``sb3_ctd/SpeakerListenerZone-v0``).
 
-Every method of the roster (IQL, IQL+IR, OBL, QMIX, MAA2C, CTDL, CTDUL) trains for the same budget on the
-zone env, with two references: a random pair (uniform words and moves) and IQL + DIAL on the
-original env, whose zone covers the arena (the channel always on: the upper bound). Writes per
-method and seed the greedy test return and how often the channel is live (steps, and episodes
-with a live step) on 200 test episodes, CTDUL's gap to the bound as a fraction of the gap between
-the random pair and the bound, the returns of three scripted listeners
-(:mod:`~sb3_ctd.experiments.zone_scripted`: what the words are worth on this zone), and three
-figures: the live fractions over training, the test returns, and greedy listener paths drawn
-around the zone.
+Every method of the roster (IQL, IQL+IR, OBL, QMIX, MAA2C, CTDL, CTDUL) trains for the same
+budget on the zone env, with two learned or random references: a random pair (uniform words and
+moves) and IQL + DIAL on the original env, whose zone covers the arena (the channel always on,
+meant as the upper bound). Writes per method and seed the greedy test return and how often the
+channel is live (steps, and episodes with a live step) on 200 test episodes, each method's gap to
+the bound as a fraction of the gap between the random pair and the bound, the returns of three
+scripted listeners (:mod:`~sb3_ctd.experiments.zone_scripted`: what the words are worth on this
+zone), and three figures: the live fractions over training, the test returns, and greedy
+listener paths drawn around the zone.
 """
 
 from __future__ import annotations
