@@ -180,8 +180,19 @@ def _analyze(args: argparse.Namespace) -> int:
         if "learned_belief" in model:
             tv = model["learned_belief"]["mean_tv"]
             print(f"{model['path']}: learned belief off by {tv:.3f} in mean total variation")
+        for row in model.get("exit_values") or ():
+            if row["token"] is not None:
+                print(
+                    f"{model['path']}: goal {row['goal']}, token {row['token']:+d}: return greedy "
+                    f"{row['greedy_return']:.2f}, guided to the exit {row['guided_return']:.2f}; "
+                    f"receiver's Q of the move into the exit {_optional(row['q_exit'])}"
+                )
     print(f"wrote {json_path} and {png_path}")
     return 0
+
+
+def _optional(value: float | None) -> str:
+    return "-" if value is None else f"{value:.2f}"
 
 
 # ---------------------------------------------------------------------------- experiment

@@ -15,6 +15,7 @@ from matplotlib.figure import Figure
 
 from sb3_ctd.analysis.adaptation import adaptation
 from sb3_ctd.analysis.belief_error import belief_error
+from sb3_ctd.analysis.exit_values import exit_values_of
 from sb3_ctd.analysis.mi_error import mi_error
 from sb3_ctd.analysis.protocol import (
     CODE_CARRIERS,
@@ -73,7 +74,8 @@ def analyze(
     """Every measure of :mod:`sb3_ctd.analysis.protocol` for the policies saved at ``paths`` on
     ``config`` (default: the first model's maze, else SPBMaze): ``interventions``,
     ``signalling`` and ``causal_influence`` as the mean over the policies with each policy's
-    under ``per_model`` (there also its :func:`~sb3_ctd.analysis.protocol.code_carrier`),
+    under ``per_model`` (there also its :func:`~sb3_ctd.analysis.protocol.code_carrier` and,
+    for a Q-learner, its :func:`~sb3_ctd.analysis.exit_values.exit_values`),
     ``code_carriers`` (the fraction of the policies with each carrier), ``cross_play`` with two
     or more, and, with ``adapt`` (model zips only: it trains), each model's
     :func:`~sb3_ctd.analysis.adaptation.adaptation` (its evaluations as CSV files in
@@ -95,6 +97,7 @@ def analyze(
                 "code_carrier": code_carrier(returns),
                 "signalling": signalling_of(plays["intact"]),
                 "causal_influence": causal_influence_of(plays["intact"], plays["negated"]),
+                "exit_values": exit_values_of(policy, config, n_episodes, seed),
                 **({} if model is None else learned_components(model, seed=seed)),
             }
         )

@@ -258,6 +258,16 @@ class MlpLstmPolicy(BasePolicy):
         probs, _, _, new_state, _ = self._forward_numpy(observation, state, episode_start)
         return probs, new_state
 
+    def q_values(
+        self,
+        observation: dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+        """Each agent's Q-values ``(n_envs, 2, n_actions)`` and the next state."""
+        _, q_values, _, new_state, _ = self._forward_numpy(observation, state, episode_start)
+        return q_values, new_state
+
     def sender_messages(
         self,
         observation: dict[str, np.ndarray],

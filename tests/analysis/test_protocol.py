@@ -271,6 +271,7 @@ def test_sb3_ctd_analyze_on_the_shipped_policy(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "intact 1.00" in out and "negated -0.50" in out and "code carried by token 100%" in out
     assert f"{shipped}: code carried by token (intact 1.00, constant 0.25" in out
+    assert f"{shipped}: goal up, token -1: return greedy 1.00, guided to the exit 1.00;" in out
     result = json.loads((tmp_path / "analysis.json").read_text())
     assert result["interventions"]["intact"] == 1.0 and "cross_play" not in result
     assert main(["analyze", str(tmp_path / "missing.zip"), "--out", str(tmp_path)]) == 2
