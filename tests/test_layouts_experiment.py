@@ -8,7 +8,9 @@ import json
 import pytest
 
 from sb3_ctd import evaluate
+from sb3_ctd.analysis.exit_values import exit_values_of
 from sb3_ctd.experiments import ctu, layouts
+from sb3_ctd.maze.config import PBMazeConfig
 from sb3_ctd.registry import load_model, make_env
 from sb3_ctd.settings import SettingsError
 
@@ -30,6 +32,7 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
         "test_sampled_return",
         "ending",
         "code_carrier",
+        "exit_values",
     }
     assert seed["episodes"] >= 4
     # the table is what the run's files say: its evaluations, and its model replayed on the test goals
@@ -44,6 +47,11 @@ def test_the_experiment_trains_every_layout_and_algorithm_and_writes_its_table(t
     env = make_env(config["env_id"], ctu.MAX_EVAL_ENVS, ctu.TEST_SEED, config["env_kwargs"])
     replayed = evaluate(model, env, ctu.TEST_EPISODES, deterministic=True, seed=ctu.TEST_SEED)
     assert seed["test_greedy_return"] == pytest.approx(replayed["mean_return"])
+    # an unsolved run says what its receiver makes of the way to the goal's exit after each token
+    assert seed["test_greedy_return"] < 0.9
+    maze = PBMazeConfig.from_dict(config["env_kwargs"]["config"])
+    assert seed["exit_values"] == exit_values_of(model.policy, maze, ctu.TEST_EPISODES, ctu.TEST_SEED)
+    assert sum(row["episodes"] for row in seed["exit_values"]) == ctu.TEST_EPISODES
     assert data["optimal_steps_to_booth"] == {"mirrored": 3, "far-booth": 6}
     for figure in ("layouts_dev.png", "layouts_dev_returns.png", "layouts_dev_runs.png"):
         assert (tmp_path / figure).stat().st_size > 0

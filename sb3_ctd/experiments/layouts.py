@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_ctd.analysis.exit_values import exit_values_of
 from sb3_ctd.analysis.protocol import code_carrier, interventions
 from sb3_ctd.analysis.report import load_policy
 from sb3_ctd.envs import PBMazeEnv
@@ -27,6 +28,8 @@ from sb3_ctd.experiments.ctu import (
     RANDOM_GUESS,
     SOLVED,
     SOLVED_RUN,
+    TEST_EPISODES,
+    TEST_SEED,
     solved_from,
     switch_episode,
     test_returns,
@@ -147,8 +150,9 @@ def ending(rows: Sequence[dict[str, float]], last: int = ENDING_EVALUATIONS) -> 
 
 
 def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
-    """Per run label (``ALGO@LAYOUT``) and seed: discovery, switch, solved-from, test returns and
-    how the run ends (:func:`ending`)."""
+    """Per run label (``ALGO@LAYOUT``) and seed: discovery, switch, solved-from, test returns, how
+    the run ends (:func:`ending`), what carries a solved run's code and, for an unsolved run, its
+    receiver's :func:`unsolved_exit_values`."""
     summary: dict[str, dict[str, Any]] = {}
     for job in jobs:
         rows = job.eval_rows()
@@ -164,6 +168,7 @@ def summarize(jobs: Sequence[TrainJob]) -> dict[str, dict[str, Any]]:
             "test_sampled_return": sampled,
             "ending": ending(rows),
             "code_carrier": solved_code_carrier(job, greedy),
+            "exit_values": unsolved_exit_values(job, greedy),
         }
     return summary
 
@@ -176,6 +181,17 @@ def solved_code_carrier(job: TrainJob, test_return: float | None) -> str | None:
         return None
     policy, _ = load_policy(job.out / "model.zip")
     return code_carrier(interventions(policy, PBMazeConfig.from_dict(job.env_kwargs["config"])))
+
+
+def unsolved_exit_values(job: TrainJob, test_return: float) -> list[dict[str, Any]] | None:
+    """For a run that has not solved its layout, what its final receiver makes of the way to the
+    goal's exit after each token (:func:`~sb3_ctd.analysis.exit_values.exit_values` on the test
+    episodes); None for a solved run, or a learner without Q-values."""
+    if test_return >= SOLVED:
+        return None
+    policy, _ = load_policy(job.out / "model.zip")
+    config = PBMazeConfig.from_dict(job.env_kwargs["config"])
+    return exit_values_of(policy, config, TEST_EPISODES, TEST_SEED)
 
 
 def learner_table(summary: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
