@@ -138,3 +138,15 @@ def test_the_learner_table_counts_solved_runs_endings_and_solved_from_per_learne
     }
     assert table["OBL+DIAL"]["solved"] == 0.0 and table["OBL+DIAL"]["solved_from_episode"] is None
     assert table["OBL+DIAL"]["endings"] == {"no delivery": 1, "None": 1}  # a run without evaluations
+
+
+def test_the_returns_figure_names_a_learner_not_run_on_the_first_layout(tmp_path, monkeypatch):
+    figures = []
+    monkeypatch.setattr(layouts.plotting, "save", lambda fig, path: figures.append(fig) or path)
+    summary = {
+        "CTDUL@mirrored": {"0": {"test_greedy_return": 1.0}},
+        "CTDUL (VDN)@seed-2": {"0": {"test_greedy_return": 0.57}},
+    }
+    layouts.plot_returns(summary, ["mirrored", "seed-2"], tmp_path / "returns.png", "returns")
+    legend = figures[0].axes[0].get_legend()
+    assert sorted(t.get_text() for t in legend.get_texts()) == ["CTDUL", "CTDUL (VDN)", "random guess"]

@@ -255,13 +255,15 @@ def plot_returns(summary: dict[str, dict[str, Any]], layouts_: Sequence[str], pa
     ax = axes[0][0]
     width = 0.8 / len(labels)
     for i, label in enumerate(labels):
+        legend: str | None = label  # on the learner's first bar, whichever layout it was run on
         for j, layout in enumerate(layouts_):
             values = [s["test_greedy_return"] for s in summary.get(f"{label}@{layout}", {}).values()]
             if not values:
                 continue
             x = j + (i - (len(labels) - 1) / 2) * width
             colour = plotting.COLOURS.get(label, "grey")
-            ax.bar(x, np.mean(values), width, color=colour, alpha=0.6, label=label if j == 0 else None)
+            ax.bar(x, np.mean(values), width, color=colour, alpha=0.6, label=legend)
+            legend = None
             ax.scatter([x] * len(values), values, color=colour, s=8, zorder=3)
     ax.axhline(RANDOM_GUESS, color="grey", ls=":", lw=1, label="random guess")
     ax.set_xticks(range(len(layouts_)), layouts_, rotation=30, fontsize=7)
